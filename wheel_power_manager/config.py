@@ -55,7 +55,8 @@ class _Reader:
 
     def __init__(self, data: Any, source: str, prefix: str = "") -> None:
         if not isinstance(data, Mapping):
-            raise ConfigError(source, prefix or "<root>", f"expected a mapping, got {type(data).__name__}")
+            raise ConfigError(source, prefix or "<root>",
+                              f"expected a mapping, got {type(data).__name__}")
         self.data = data
         self.source = source
         self.prefix = prefix

@@ -125,10 +125,7 @@ def power_balance(force_n: ArrayLike, slip: ArrayLike, speed_mps: float,
     p_out = p_in - p_slip - p_roll
     p_drl_in = driveline_source_power_w(p_in_i, efficiency_positive, efficiency_negative)
     p_drl = p_drl_in - p_in
-    if energy.kind == "fuel":
-        eta_src = energy.transmission_efficiency
-    else:
-        eta_src = energy.drive_efficiency
+    eta_src = energy.transmission_efficiency if energy.kind == "fuel" else energy.drive_efficiency
     # The source delivers through its own efficiency; in braking it receives less than the
     # driveline returns.
     p_engine = p_drl_in / eta_src if p_drl_in >= 0.0 else p_drl_in * eta_src

@@ -83,7 +83,7 @@ def peak_slip(b: ArrayLike, c: ArrayLike, e: ArrayLike) -> FloatArray:
     target = np.tan(np.pi / (2.0 * cc)) * np.ones_like(bb)
     # With E = 1 the left side saturates at π/2: no finite peak beyond it.
     x = _solve_phi(target, ee)
-    out = x / bb
+    out: FloatArray = x / bb
     return out if np.ndim(b) else out.reshape(())
 
 

@@ -78,7 +78,7 @@ class Demand:
     yaw_moment_nm: float | None = None
 
 
-class AllocationStatus(str, enum.Enum):
+class AllocationStatus(enum.StrEnum):
     """How the allocator produced its torques."""
 
     OPTIMAL = "optimal"  # QP solved, demand met, every check passed
