@@ -8,6 +8,7 @@ the dotted key, at load time, so nothing non-physical reaches a control cycle.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,10 @@ PACKAGE_ROOT = Path(__file__).resolve().parent
 #: installed by colcon or pip (setup.py installs it there).
 _CANDIDATE_CONFIG_DIRS = (
     PACKAGE_ROOT.parent / "config",
-    Path(__import__("sys").prefix) / "share" / "wheel_power_manager" / "config",
+    # <prefix>/lib/pythonX.Y/site-packages/wheel_power_manager → <prefix>/share/... (colcon)
+    *([PACKAGE_ROOT.parents[3] / "share" / "wheel_power_manager" / "config"]
+      if len(PACKAGE_ROOT.parents) > 3 else []),
+    Path(sys.prefix) / "share" / "wheel_power_manager" / "config",
 )
 
 

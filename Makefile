@@ -1,0 +1,45 @@
+# Two commands on a fresh machine: `make demo` and `make test`. Both create .venv and install
+# the pinned requirements into it first (nothing by hand).
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.wpm-installed
+# Core = the pure layers (no ROS, no CAN, no bags): ruff and mypy must be clean on them.
+CORE := wheel_power_manager/core wheel_power_manager/config.py wheel_power_manager/errors.py \
+        wheel_power_manager/diagnostics.py wheel_power_manager/safety.py \
+        wheel_power_manager/pipeline.py wheel_power_manager/allocation \
+        wheel_power_manager/estimation
+PYTEST_ARGS ?=
+
+.PHONY: venv demo test lint unit vcan bench clean
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt requirements-dev.txt setup.py
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
+	@touch $@
+
+demo: venv
+	$(VENV)/bin/wpm demo
+
+lint: venv
+	$(VENV)/bin/ruff check wheel_power_manager msg_adapters test bench
+	$(VENV)/bin/mypy $(CORE)
+
+unit: venv
+	$(VENV)/bin/pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
+
+vcan: venv
+	bash tools/vcan_qemu/run.sh
+
+test: lint unit vcan
+
+bench: venv
+	@for b in bench/bench_*.py; do echo "== $$b"; $(PY) $$b --quick || exit 1; done
+
+clean:
+	rm -rf $(VENV) build install log out .pytest_cache .mypy_cache .ruff_cache
