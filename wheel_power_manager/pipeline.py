@@ -125,7 +125,8 @@ class Pipeline:
                 t_s=t_s, wheel_speed_radps=np.full(self.vehicle.n_wheels, np.nan),
                 wheel_torque_nm=np.full(self.vehicle.n_wheels, np.nan)),
                 applied_torque_nm=self.gate.last_torque_nm)
-        wheel_fresh = (t_s - self._wheel_rx_t_s) <= self.settings.stale_wheel_periods * self.period_s
+        wheel_age_s = t_s - self._wheel_rx_t_s
+        wheel_fresh = wheel_age_s <= self.settings.stale_wheel_periods * self.period_s
         demand_fresh = (t_s - self._demand_rx_t_s) <= self.settings.stale_demand_s
 
         traction = self._traction(estimate)

@@ -151,8 +151,14 @@ class SafetyGate:
         same_side = np.sign(target) * np.sign(last) >= 0.0
         growing = same_side & (np.abs(target) > np.abs(last))
         shrink_to = np.where(same_side, target, 0.0)
-        shrunk = last + np.clip(shrink_to - last, -down, down)
-        grown = last + np.clip(target - last, -up, up)
+        # Within a hair of the step (clock round-off in dt), land exactly on the target: a
+        # ramp to zero must end at 0.0, not at 1e-13.
+        tol = 1.0 + 1e-6
+        step_down = shrink_to - last
+        shrunk = np.where(np.abs(step_down) <= down * tol, shrink_to,
+                          last + np.clip(step_down, -down, down))
+        step_up = target - last
+        grown = np.where(np.abs(step_up) <= up * tol, target, last + np.clip(step_up, -up, up))
         out = np.where(growing, grown, shrunk)
         # Never beyond the absolute limits, whatever the previous command was (the limits may
         # have been lowered at run time).
