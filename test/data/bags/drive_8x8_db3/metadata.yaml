@@ -1,0 +1,54 @@
+rosbag2_bagfile_information:
+  compression_format: ''
+  compression_mode: ''
+  custom_data: null
+  duration:
+    nanoseconds: 7990000000
+  files:
+  - duration:
+      nanoseconds: 7990000000
+    message_count: 1440
+    path: drive_8x8_db3.db3
+    starting_time:
+      nanoseconds_since_epoch: 1765000000000800000
+  message_count: 1440
+  relative_file_paths:
+  - drive_8x8_db3.db3
+  ros_distro: rosbags
+  starting_time:
+    nanoseconds_since_epoch: 1765000000000800000
+  storage_identifier: sqlite3
+  topics_with_message_count:
+  - message_count: 800
+    topic_metadata:
+      name: /wheel_states
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+  - message_count: 400
+    topic_metadata:
+      name: /imu/data
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: sensor_msgs/msg/Imu
+      type_description_hash: 
+        RIHS01_7d9a00ff131080897a5ec7e26e315954b8eae3353c3f995c55faf71574000b5b
+  - message_count: 160
+    topic_metadata:
+      name: /odom
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: nav_msgs/msg/Odometry
+      type_description_hash: 
+        RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
+  - message_count: 80
+    topic_metadata:
+      name: /wheel_power/accel_demand
+      offered_qos_profiles: []
+      serialization_format: cdr
+      type: geometry_msgs/msg/AccelStamped
+      type_description_hash: 
+        RIHS01_ef1df9eabae0a708cc049a061ebcddc4e2a5f745730100ba680e086a9698b165
+  version: 9

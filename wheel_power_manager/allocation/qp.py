@@ -1,0 +1,364 @@
+"""The energy-optimal allocator: a sequence of QPs (OSQP) on local quadratic models of the
+exact per-wheel loss, iterated inside the cycle until the model agrees with the loss.
+
+Decision vector (all forces scaled by ``F_ref``, the mean peak force, so every entry is O(1)):
+``z = [p_1..p_n, m_1..m_n, e_F, e_M]`` with ``F_i = p_i − m_i`` (driving and braking parts,
+see wheel_loss.py), ``e_F`` the unallocated force and ``e_M`` the yaw-moment slack.
+
+Constraint rows (fixed sparsity, set up once; explicit zeros kept):
+
+====================  ==========================================  =========================
+row                   expression                                  bounds
+====================  ==========================================  =========================
+0                     Σ p − Σ m + e_F                             = F_req
+1                     Σ y p − Σ y m + e_M (y scaled)              = M_z, or free
+2 .. n+1              p_i − m_i                                   [lo_i, hi_i]
+n+2 .. 2n+1           p_i                                         [0, max(hi_i, 0)]
+2n+2 .. 3n+1          m_i                                         [0, max(−lo_i, 0)]
+3n+2                  e_F                                         0, or ≥ 0 / ≤ 0 (mobility)
+3n+3                  e_M                                         free (yaw demanded) or 0
+====================  ==========================================  =========================
+
+Mobility mode (demand outside [Σlo, Σhi]) frees ``e_F`` on the side of the excess with an
+exact (linear) penalty priced above every wheel's marginal loss, so the most traction
+possible is delivered; a repair step then closes Σ F onto clip(F_req, Σlo, Σhi) exactly.  The yaw
+moment is a heavily weighted soft constraint (it yields before traction does).
+
+The loss is proportional to V_x (the tyre's slip depends on the force only), so the cost is
+divided by max(V_x, floor): the split is well defined down to standstill.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
+from ..core.vehicle import FloatArray
+from ..errors import InputError
+from .osqp_workspace import INFINITY as _INF
+from .osqp_workspace import OsqpWorkspace
+from .problem import (
+    ForceBounds,
+    PowerLinearisation,
+    check_structure,
+    find_bad_numbers,
+    force_bounds,
+    power_safe_forces,
+    tyres_of,
+)
+from .result import build_result, fallback_result
+from .settings import AllocatorSettings
+from .wheel_loss import BranchModel, CycleLossModel
+
+_ACCEPTED = {1, 2, 7, 8}  # solved, solved inaccurate, max iter, time limit: residuals decide
+
+
+class OptimalAllocator:
+    """Minimum-loss split (design.md eq. 19–23).  One OSQP workspace, set up once."""
+
+    name = "optimal"
+
+    def __init__(self, n_wheels: int, settings: AllocatorSettings | None = None, *,
+                 use_fast_path: bool = True) -> None:
+        if n_wheels < 1:
+            raise ValueError("n_wheels must be ≥ 1")
+        self._n = n_wheels
+        self._s = settings or AllocatorSettings()
+        n = n_wheels
+        nv = 2 * n + 2
+        self._nv = nv
+        self._m = 3 * n + 4
+        self._y_cached: FloatArray | None = None
+        self._last_force: FloatArray | None = None
+        # P: diagonal, upper triangular CSC.
+        self._P = sp.csc_matrix((np.ones(nv), np.arange(nv), np.arange(nv + 1)), shape=(nv, nv))
+        # A: column by column, rows sorted inside each column (see the table above).
+        rows: list[int] = []
+        data: list[float] = []
+        indptr = [0]
+        for j in range(n):
+            rows += [0, 1, 2 + j, 2 + n + j]
+            data += [1.0, 0.0, 1.0, 1.0]
+            indptr.append(len(rows))
+        for j in range(n):
+            rows += [0, 1, 2 + j, 2 + 2 * n + j]
+            data += [-1.0, 0.0, -1.0, 1.0]
+            indptr.append(len(rows))
+        rows += [0, 2 + 3 * n]
+        data += [1.0, 1.0]
+        indptr.append(len(rows))
+        rows += [1, 3 + 3 * n]
+        data += [1.0, 1.0]
+        indptr.append(len(rows))
+        self._Ax = np.asarray(data, dtype=float)
+        self._A = sp.csc_matrix((self._Ax.copy(), np.asarray(rows), np.asarray(indptr)),
+                                shape=(self._m, nv))
+        self._y_idx_p = 4 * np.arange(n) + 1
+        self._y_idx_m = 4 * n + 4 * np.arange(n) + 1
+        lower = np.zeros(self._m)
+        upper = np.ones(self._m)
+        self._solver = OsqpWorkspace(
+            self._P, np.zeros(nv), self._A, lower, upper, use_fast_path=use_fast_path,
+            verbose=False, warm_starting=True, polishing=False, max_iter=self._s.osqp_max_iter,
+            time_limit=self._s.osqp_time_limit_s, eps_abs=self._s.osqp_eps_abs,
+            eps_rel=self._s.osqp_eps_rel, adaptive_rho=True, check_termination=5)
+
+    def reset(self) -> None:
+        """Forget the previous operating point (the OSQP iterate is overwritten next solve)."""
+        self._last_force = None
+
+    # ------------------------------------------------------------------ public entry
+    def allocate(self, problem: AllocationProblem) -> AllocationResult:
+        n = check_structure(problem)
+        if n != self._n:
+            raise InputError(f"problem has {n} wheels, this allocator was built for {self._n}")
+        bad = find_bad_numbers(problem)
+        if bad is not None:
+            self._last_force = None
+            return fallback_result(problem, self._s, "invalid input")
+        try:
+            result = self._solve(problem)
+        except (FloatingPointError, ValueError, ArithmeticError) as exc:
+            result = fallback_result(problem, self._s, f"numerical error: {exc}")
+        if result.status is AllocationStatus.FALLBACK:
+            self._last_force = None
+        else:
+            self._last_force = result.force_n.copy()
+        return result
+
+    # ------------------------------------------------------------------ the SQP loop
+    def _solve(self, problem: AllocationProblem) -> AllocationResult:
+        s = self._s
+        n = self._n
+        tyres = tyres_of(problem)
+        peak = tyres.peak_n * (1.0 - s.peak_margin)
+        grip = peak > 0.0
+        f_ref = float(peak[grip].mean()) if grip.any() else 1.0
+        f_ref = max(f_ref, 1.0)
+        eta_p = np.asarray(problem.efficiency_positive, dtype=float)
+        eta_n = np.asarray(problem.efficiency_negative, dtype=float)
+        self._update_yaw_row(problem.y_m)
+        y_ref = max(float(np.abs(problem.y_m).max()), 0.1)
+
+        f0 = self._start_point(problem, peak)
+        model = CycleLossModel(tyres, eta_p, eta_n)
+        ev0 = model.evaluate(f0)
+        solve_us = 0.0
+        iterations = 0
+        osqp_iters = 0
+        note = ""
+        f1 = f0
+        ev1 = ev0
+        bounds = force_bounds(problem, s.peak_margin, _power_lin(f0, ev0))
+        power_ok = self._within(f0, bounds)
+        for iterations in range(1, s.max_relinearisations + 1):
+            target = float(np.clip(problem.required_force_n, bounds.lower_n.sum(),
+                                   bounds.upper_n.sum()))
+            h_p, h_m = self._curvatures(ev0, f_ref)
+            p0 = np.maximum(f0, 0.0) / f_ref
+            m0 = np.maximum(-f0, 0.0) / f_ref
+            h_yaw = s.yaw_weight * 0.5 * float(h_p.mean() + h_m.mean())
+            px = np.concatenate((h_p, h_m, (1.0, h_yaw)))
+            q = np.concatenate((ev0.pos_grad - h_p * p0, ev0.neg_grad - h_m * m0, (0.0, 0.0)))
+            lo_l, hi_l = self._row_bounds(problem, bounds, target, f_ref, y_ref)
+            excess = problem.required_force_n - target
+            if excess != 0.0:
+                # Exact penalty on the unallocated force: a price above every wheel's
+                # marginal loss at its bound makes the QP deliver all it can.
+                a_hi = np.maximum(bounds.upper_n, 0.0) / f_ref
+                a_lo = np.maximum(-bounds.lower_n, 0.0) / f_ref
+                g_max = max(float(np.max(ev0.pos_grad + h_p * np.abs(a_hi - p0))),
+                            float(np.max(ev0.neg_grad + h_m * np.abs(a_lo - m0))))
+                q[2 * n] = np.sign(excess) * (10.0 * max(g_max, 0.0) + 1.0)
+            self._solver.update(q=q, lower=lo_l, upper=hi_l, Px=px)
+            res = self._solver.solve()
+            solve_us += 1e6 * (res.solve_time_s + res.update_time_s)
+            osqp_iters += res.iterations
+            status = res.status_val
+            x = res.x
+            if status not in _ACCEPTED or x is None or not np.isfinite(x).all():
+                return fallback_result(problem, s, f"OSQP status '{res.status}'",
+                                       solve_time_us=solve_us, iterations=iterations)
+            f1 = (x[:n] - x[n:2 * n]) * f_ref
+            # An unfinished ADMM iterate (OSQP stopped early, or far outside its box) is
+            # projected and used as the next linearisation point; it never ends the loop.
+            unfinished = status in (7, 8)
+            far = self._outside_bounds(f1, bounds, f_ref)
+            if unfinished or far is not None:
+                note = f"; QP {iterations} unfinished ({far or res.status}), continued"
+            f1 = np.clip(f1, bounds.lower_n, bounds.upper_n)
+            f1 = _repair_sum(f1, bounds, target, 1.0 / np.where(f1 >= 0.0, h_p, h_m))
+            ev1 = model.evaluate(f1, model.guess(ev0, f0, f1))
+            gap = self._gap_estimate(ev0, ev1, f0, f1, bounds, f_ref, h_p, h_m)
+            loss1 = float((ev1.pos_value_w + ev1.neg_value_w).sum()) / f_ref
+            # Bounds re-linearised at the new point: the next QP's, and the final check's.
+            bounds_next = force_bounds(problem, s.peak_margin, _power_lin(f1, ev1))
+            power_ok = self._within(f1, bounds_next)
+            f0, ev0 = f1, ev1
+            done = not unfinished and far is None and power_ok
+            if done and gap <= s.relative_gap_tol * max(loss1, 1e-12) + 1e-15:
+                bounds = bounds_next
+                break
+            bounds = bounds_next
+        else:
+            note += f"; not converged in {s.max_relinearisations} re-linearisations"
+        # ``bounds`` is linearised at the final point: the power limit moves with the slip.
+        if not power_ok:
+            # Out of re-linearisations above a power limit: step back to P (1 − s) / V,
+            # which is inside the true limit, and hold those wheels there.
+            safe = power_safe_forces(problem, np.clip(f1, bounds.lower_n, bounds.upper_n),
+                                     ev1.slip)
+            held = safe != f1
+            bounds = ForceBounds(np.where(held & (safe < 0.0), safe, bounds.lower_n),
+                                 np.where(held & (safe > 0.0), safe, bounds.upper_n))
+            target = float(np.clip(problem.required_force_n, np.sum(bounds.lower_n),
+                                   np.sum(bounds.upper_n)))
+            h_p, h_m = self._curvatures(ev1, f_ref)
+            f1 = _repair_sum(safe, bounds, target, 1.0 / np.where(safe >= 0.0, h_p, h_m))
+            ev1 = model.evaluate(f1)
+            note += "; power limit held conservatively"
+        target = float(np.clip(problem.required_force_n, bounds.lower_n.sum(),
+                               bounds.upper_n.sum()))
+        failure = self._check_residuals(f1, bounds, target)
+        if failure is not None:
+            return fallback_result(problem, s, failure, solve_time_us=solve_us,
+                                   iterations=iterations)
+        unalloc = problem.required_force_n - float(f1.sum())
+        tol = s.force_residual_abs_n + s.force_residual_rel * abs(problem.required_force_n)
+        saturated = abs(unalloc) > max(tol, 1e-4 * f_ref * n)
+        status_out = AllocationStatus.SATURATED if saturated else AllocationStatus.OPTIMAL
+        msg = (f"mobility mode: demand {problem.required_force_n:.1f} N beyond capacity"
+               if saturated else "")
+        msg = (msg + f"{note}; {iterations} QP(s), {osqp_iters} OSQP iterations").lstrip("; ")
+        return build_result(problem, f1, ev1.slip, status_out, bounds, s, message=msg,
+                            solve_time_us=solve_us, iterations=iterations)
+
+    # ------------------------------------------------------------------ helpers
+    def _start_point(self, problem: AllocationProblem, peak: FloatArray) -> FloatArray:
+        if self._last_force is not None:
+            return np.asarray(np.clip(self._last_force, -peak, peak), dtype=float)
+        total = float(np.sum(peak))
+        share = peak / total if total > 0.0 else np.zeros_like(peak)
+        lo = np.maximum(-peak, problem.min_torque_nm / problem.rolling_radius_m)
+        hi = np.minimum(peak, problem.max_torque_nm / problem.rolling_radius_m)
+        return np.asarray(np.clip(problem.required_force_n * share, lo, hi), dtype=float)
+
+    @staticmethod
+    def _curvatures(ev: BranchModel, f_ref: float) -> tuple[FloatArray, FloatArray]:
+        """Scaled curvatures, kept strictly positive (a floor relative to each wheel's
+        curvature at zero force, and an absolute floor for wheels without grip)."""
+        # fmax/fmin also map NaN to the floor and inf to the ceiling.
+        h_p = np.fmin(np.fmax(ev.pos_curv * f_ref, 1e-6), 1e12)
+        h_m = np.fmin(np.fmax(ev.neg_curv * f_ref, 1e-6), 1e12)
+        return h_p, h_m
+
+    def _update_yaw_row(self, y_m: FloatArray) -> None:
+        y = np.asarray(y_m, dtype=float)
+        if self._y_cached is not None and np.array_equal(y, self._y_cached):
+            return
+        y_ref = max(float(np.max(np.abs(y))), 0.1)
+        self._Ax[self._y_idx_p] = y / y_ref
+        self._Ax[self._y_idx_m] = -y / y_ref
+        self._solver.update(Ax=self._Ax.copy())
+        self._y_cached = y.copy()
+
+    def _row_bounds(self, problem: AllocationProblem, bounds: ForceBounds, target: float,
+                    f_ref: float, y_ref: float) -> tuple[FloatArray, FloatArray]:
+        lo = bounds.lower_n / f_ref
+        hi = bounds.upper_n / f_ref
+        demand = problem.required_force_n / f_ref
+        excess = demand - target / f_ref
+        mz = problem.yaw_moment_nm
+        yaw_l, yaw_u = (-_INF, _INF) if mz is None else (mz / (f_ref * y_ref),) * 2
+        slack_m = (-_INF, _INF) if mz is not None else (0.0, 0.0)
+        # e_F: pinned to 0 when the demand is feasible, else free on the side of the excess.
+        slack_f = (0.0, _INF) if excess > 0.0 else (-_INF, 0.0) if excess < 0.0 else (0.0, 0.0)
+        low = np.concatenate(((demand, yaw_l), lo, np.zeros(2 * self._n),
+                              (slack_f[0], slack_m[0])))
+        up = np.concatenate(((demand, yaw_u), hi, np.maximum(hi, 0.0), np.maximum(-lo, 0.0),
+                             (slack_f[1], slack_m[1])))
+        return low, up
+
+    def _outside_bounds(self, force: FloatArray, bounds: ForceBounds,
+                        f_ref: float) -> str | None:
+        """An ADMM iterate may sit slightly outside its box (it is projected back and the
+        sum repaired afterwards); far outside means the solve went wrong."""
+        tol = self._s.bound_tolerance_n + self._s.iterate_tolerance * f_ref
+        over = force - bounds.upper_n
+        under = bounds.lower_n - force
+        worst = np.maximum(over, under) - tol
+        if (worst > 0.0).any():
+            i = int(np.argmax(worst))
+            return (f"QP result outside the bounds at wheel {i}: {force[i]:.1f} N not in "
+                    f"[{bounds.lower_n[i]:.1f}, {bounds.upper_n[i]:.1f}]")
+        return None
+
+    def _within(self, force: FloatArray, bounds: ForceBounds) -> bool:
+        tol = 1e-6 * (1.0 + np.abs(bounds.upper_n) + np.abs(bounds.lower_n))
+        return bool(((force <= bounds.upper_n + tol) & (force >= bounds.lower_n - tol)).all())
+
+    def _check_residuals(self, force: FloatArray, bounds: ForceBounds, target: float) -> str | None:
+        s = self._s
+        if not np.isfinite(force).all():
+            return "non-finite force after the solve"
+        err = abs(float(force.sum()) - target)
+        if err > s.force_residual_abs_n + s.force_residual_rel * abs(target):
+            return f"Σ F misses the target by {err:.3g} N"
+        if not self._within(force, bounds):
+            return "a wheel force lies outside its limits"
+        return None
+
+    @staticmethod
+    def _gap_estimate(ev0: BranchModel, ev1: BranchModel, f0: FloatArray, f1: FloatArray,
+                      bounds: ForceBounds, f_ref: float, h_p: FloatArray,
+                      h_m: FloatArray) -> float:
+        """Loss gap (scaled) of ``f1`` estimated from the mismatch between the true gradient
+        and the model's gradient at ``f1``: Σ Δg² / (2 h) over the wheels off their bounds."""
+        pos = f1 >= 0.0
+        a1 = np.abs(f1) / f_ref
+        a0 = np.where(pos, np.maximum(f0, 0.0), np.maximum(-f0, 0.0)) / f_ref
+        g_model = np.where(pos, ev0.pos_grad + h_p * (a1 - a0), ev0.neg_grad + h_m * (a1 - a0))
+        g_true = np.where(pos, ev1.pos_grad, ev1.neg_grad)
+        h_true = np.maximum(np.where(pos, ev1.pos_curv, ev1.neg_curv) * f_ref, 1e-6)
+        span = np.maximum(bounds.upper_n - bounds.lower_n, 1e-9)
+        at_lo = (f1 - bounds.lower_n) <= 1e-6 * span
+        at_hi = (bounds.upper_n - f1) <= 1e-6 * span
+        dg = g_true - g_model  # in the direction of |F|
+        # d|F| = ±dF: a wheel held on a bound counts when the true slope would pull it off.
+        sign = np.where(pos, 1.0, -1.0)
+        pulls_up = sign * dg < 0.0
+        counts = ~(at_lo | at_hi) | (at_hi & ~pulls_up) | (at_lo & pulls_up)
+        counts &= span > 1e-9 * f_ref
+        dg = np.where(counts, dg, 0.0)
+        return float((dg * dg / (2.0 * h_true)).sum())
+
+
+def _power_lin(force: FloatArray, ev: BranchModel) -> PowerLinearisation:
+    return PowerLinearisation(np.maximum(force, 0.0), ev.pos_power_n, ev.pos_dpower,
+                              np.maximum(-force, 0.0), ev.neg_power_n, ev.neg_dpower)
+
+
+def _repair_sum(force: FloatArray, bounds: ForceBounds, target: float,
+                weight: FloatArray) -> FloatArray:
+    """Close the small Σ F residual the ADMM iterate leaves, spreading it over the wheels with
+    room in proportion to ``weight`` (1/curvature: a Newton step on the equality)."""
+    f = force.copy()
+    w = np.where(np.isfinite(weight) & (weight > 0.0), weight, 0.0)
+    # Each pass either closes the residual or fills at least one wheel to its bound.
+    for _ in range(f.shape[0] + 2):
+        r = target - float(f.sum())
+        if abs(r) <= 1e-9 * (1.0 + abs(target)):
+            break
+        room = bounds.upper_n - f if r > 0.0 else f - bounds.lower_n
+        ww = np.where(room > 0.0, w, 0.0)
+        total = float(ww.sum())
+        if total <= 0.0:
+            ww = np.where(room > 0.0, 1.0, 0.0)
+            total = float(ww.sum())
+            if total <= 0.0:
+                break
+        step = np.minimum(abs(r) * ww / total, np.maximum(room, 0.0))
+        f = f + np.sign(r) * step
+    return f
+

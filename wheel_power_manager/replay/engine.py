@@ -1,0 +1,284 @@
+"""The replay engine: recorded samples → the vehicle's control cycle → outputs and totals.
+
+It drives :class:`~wheel_power_manager.pipeline.Pipeline` exactly as the live node does: a
+timer at ``control_rate_hz`` on the (bag) clock; every tick the samples received since the
+previous tick form one SensorFrame.  Several pipelines see the same samples — the chosen
+strategy (its outputs are what a replay records) and the comparison strategies (optimal
+split, a baseline) — so "what would the optimal split have done" is one pass.
+
+Open loop: the recording does not react to the replayed commands, so each strategy is judged
+on the motion that was recorded.  The demand is the bag's demand topic (``"recorded"``, what
+the vehicle's suite was asked), the total force of the measured wheel torques (``"torques"``:
+the same traction as the recorded driveline, split differently — the like-for-like energy
+comparison), or the recorded motion (``"motion"``: the estimated acceleration, low-pass
+filtered, for passive recordings).
+
+Time comes from the samples only: the same input gives the same output, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..core.efficiency import PowerBalance, power_balance
+from ..core.terrain import TerrainSpec
+from ..core.types import AllocationStatus, Demand, SensorFrame
+from ..core.vehicle import VehicleParams
+from ..errors import InputError, WpmError
+from ..pipeline import CycleOutput, Pipeline, PipelineSettings
+from .events import DemandSample, GroundSpeedSample, ImuSample, InputEvent, WheelSample
+from .frames import FrameAssembler
+from .metrics import (
+    EnergyMeter,
+    EnergyTotals,
+    MobilityEvent,
+    MobilityTracker,
+    SlipSummary,
+    SlipTracker,
+)
+
+DEMAND_MODES = ("auto", "recorded", "torques", "motion")
+#: name of the row judging the recorded torques
+RECORDED = "recorded"
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    #: the strategy whose outputs are recorded (what-if runs change it)
+    strategy: str = "optimal"
+    #: comparison strategies run alongside (the optimal split is always among them)
+    baselines: tuple[str, ...] = ("equal_torque",)
+    #: "recorded": demand messages from the bag; "torques": the measured torques' total
+    #: force; "motion": the recorded motion; "auto": the caller resolves it
+    demand: str = "motion"
+    motion_tau_s: float = 0.2
+    #: a silence longer than this (s) in the recording restarts the control clock
+    max_gap_s: float = 2.0
+    #: measured torques older than this (s) are not used for the recorded row
+    torque_fresh_s: float = 0.1
+    pipeline: PipelineSettings = field(default_factory=PipelineSettings)
+
+    def __post_init__(self) -> None:
+        if self.demand not in DEMAND_MODES:
+            raise InputError(f"demand must be one of {DEMAND_MODES}, got {self.demand!r}")
+        for name in ("motion_tau_s", "max_gap_s", "torque_fresh_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise InputError(f"ReplaySettings.{name} must be finite and > 0, got {v}")
+
+    @property
+    def strategies(self) -> tuple[str, ...]:
+        """The primary strategy first, then the comparisons, without repeats."""
+        out = [self.strategy]
+        for s in ("optimal", *self.baselines):
+            if s not in out:
+                out.append(s)
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    """One control cycle of the replay."""
+
+    t_s: float
+    dt_s: float
+    frame: SensorFrame | None
+    demand: Demand | None
+    #: the primary strategy's cycle (recorded to the output bag)
+    primary: CycleOutput
+    #: every strategy's cycle by name (the primary included)
+    outputs: Mapping[str, CycleOutput]
+    #: power balance of the recorded (measured) torques, when fresh ones exist
+    recorded: PowerBalance | None
+
+
+@dataclass(frozen=True)
+class EngineSummary:
+    strategy: str
+    demand_source: str
+    first_t_s: float
+    last_t_s: float
+    cycles: int
+    totals: Mapping[str, EnergyTotals]
+    slips: SlipSummary
+    mobility_events: tuple[MobilityEvent, ...]
+    mobility_event_count: int
+    notes: tuple[str, ...]
+
+
+class ReplayEngine:
+    """Push samples in time order with :meth:`push`, then call :meth:`finish`."""
+
+    def __init__(self, vehicle: VehicleParams, terrain: TerrainSpec,
+                 settings: ReplaySettings | None = None,
+                 on_cycle: Callable[[CycleRecord], None] | None = None) -> None:
+        self.vehicle = vehicle
+        self.terrain = terrain
+        self.settings = settings or ReplaySettings()
+        if self.settings.demand == "auto":
+            raise InputError("resolve demand='auto' to a demand source before replaying")
+        self.on_cycle = on_cycle
+        ps = self.settings.pipeline
+        self.pipelines = {name: Pipeline(vehicle, terrain, replace(ps, strategy=name))
+                          for name in self.settings.strategies}
+        self.period_s = 1.0 / ps.control_rate_hz
+        self.frames = FrameAssembler(vehicle.n_wheels)
+        self.meters = {name: EnergyMeter(vehicle.energy) for name in self.pipelines}
+        self.recorded_meter = EnergyMeter(vehicle.energy)
+        self.slips = SlipTracker(vehicle.wheel_names)
+        self.mobility = MobilityTracker()
+        self.notes: list[str] = []
+        self._errors: dict[str, int] = {}
+        self._anchor_s: float | None = None
+        self._k = 0
+        self._last_event_s = -math.inf
+        self._first_cycle_s = math.nan
+        self._last_cycle_s = math.nan
+        self._cycles = 0
+        self._pending_demand: Demand | None = None
+        self._motion_accel = 0.0
+        self._last_primary: CycleOutput | None = None
+        self._f = terrain.rolling_resistance
+
+    # -- input -------------------------------------------------------------------------------
+    def push(self, event: InputEvent) -> None:
+        """Feed one sample (non-decreasing ``t_s``); runs the cycles due before it."""
+        t = event.t_s
+        if not math.isfinite(t):
+            raise InputError(f"sample time is not finite ({t})")
+        if t < self._last_event_s:
+            raise InputError(f"sample at {t:.6f} s is before the previous one at "
+                             f"{self._last_event_s:.6f} s")
+        if self._anchor_s is None:
+            self._anchor_s, self._k = t, 1
+        elif t - self._last_event_s > self.settings.max_gap_s:
+            self._run_until(self._last_event_s + self.settings.max_gap_s)
+            self.notes.append(f"gap of {t - self._last_event_s:.1f} s in the recording at "
+                              f"{self._last_event_s:.3f} s: the control clock restarts")
+            self._anchor_s, self._k = t, 1
+        self._run_until(t)
+        self._last_event_s = t
+        if isinstance(event, WheelSample):
+            self.frames.add_wheels(event)
+        elif isinstance(event, ImuSample):
+            self.frames.add_imu(event)
+        elif isinstance(event, GroundSpeedSample):
+            self.frames.add_ground_speed(event)
+        elif isinstance(event, DemandSample) and self.settings.demand == "recorded":
+            self._pending_demand = event.demand
+
+    def finish(self) -> EngineSummary:
+        """Run the cycle due at the last sample and close the open events."""
+        if self._anchor_s is not None:
+            self._run_until(self._last_event_s + 1e-9)
+        self.mobility.finish()
+        totals = {name: m.result() for name, m in self.meters.items()}
+        rec = self.recorded_meter.result()
+        if rec.cycles:
+            totals[RECORDED] = rec
+        notes = list(self.notes)
+        notes += [f"{name}: {n} cycles failed" for name, n in sorted(self._errors.items())]
+        return EngineSummary(
+            strategy=self.settings.strategy, demand_source=self.settings.demand,
+            first_t_s=self._first_cycle_s, last_t_s=self._last_cycle_s, cycles=self._cycles,
+            totals=totals, slips=self.slips.result(),
+            mobility_events=tuple(self.mobility.events),
+            mobility_event_count=self.mobility.count, notes=tuple(notes))
+
+    # -- cycles ------------------------------------------------------------------------------
+    def _run_until(self, t_s: float) -> None:
+        assert self._anchor_s is not None
+        while True:
+            t_k = self._anchor_s + self._k * self.period_s
+            if t_k >= t_s:
+                return
+            self._cycle(t_k)
+            self._k += 1
+
+    def _demand(self, t_s: float) -> Demand | None:
+        if self.settings.demand == "recorded":
+            d, self._pending_demand = self._pending_demand, None
+            return d
+        if self.settings.demand == "torques":
+            force = self._measured_force_n(t_s)
+            if force is None:
+                return None  # no fresh torques: the demand goes stale, as it would live
+            return Demand(t_s=t_s, force_n=force)
+        prev = self._last_primary
+        if prev is not None and math.isfinite(prev.estimate.accel_mps2):
+            a = self.period_s / (self.settings.motion_tau_s + self.period_s)
+            self._motion_accel += a * (prev.estimate.accel_mps2 - self._motion_accel)
+        return Demand(t_s=t_s, accel_x_mps2=self._motion_accel)
+
+    def _cycle(self, t_s: float) -> None:
+        frame = self.frames.take()
+        demand = self._demand(t_s)
+        outputs: dict[str, CycleOutput] = {}
+        for name, p in self.pipelines.items():
+            try:
+                outputs[name] = p.step(t_s, frame, demand)
+            except WpmError as exc:
+                n = self._errors.get(name, 0)
+                if n == 0:
+                    self.notes.append(f"{name}: cycle at {t_s:.3f} s failed: {exc}")
+                self._errors[name] = n + 1
+        primary = outputs.get(self.settings.strategy)
+        if primary is None:
+            return
+        dt = self.period_s
+        self._cycles += 1
+        if self._cycles == 1:
+            self._first_cycle_s = t_s
+        self._last_cycle_s = t_s
+        # Each strategy is judged on its own estimate (the estimator sees the applied
+        # torques), so a strategy's totals do not depend on which one is recorded; the
+        # recorded torques are judged with the optimal pipeline's estimate.
+        for name, out in outputs.items():
+            self.meters[name].add(dt, out.estimate.speed_mps, out.balance,
+                                  out.allocation.status, out.command.safe_state,
+                                  out.allocation.unallocated_force_n)
+        ref = outputs.get("optimal", primary)
+        recorded = self._recorded_balance(t_s, ref)
+        if recorded is not None:
+            self.recorded_meter.add(dt, ref.estimate.speed_mps, recorded)
+        est = primary.estimate
+        self.slips.add(dt, est.slip, est.wheel_valid)
+        alloc = primary.allocation
+        self.mobility.add(t_s, primary.mobility.p_x, primary.mobility.p_mu,
+                          alloc.status == AllocationStatus.SATURATED, alloc.unallocated_force_n)
+        self._last_primary = primary
+        if self.on_cycle is not None:
+            self.on_cycle(CycleRecord(t_s, dt, frame, demand, primary, outputs, recorded))
+
+    def _measured_force_n(self, t_s: float) -> float | None:
+        """Σ T_i / r_i of the fresh measured torques (nominal radii), N."""
+        held = self.frames.held_torque_nm
+        if t_s - self.frames.held_torque_t_s > self.settings.torque_fresh_s:
+            return None
+        driven = self.vehicle.driven
+        if not np.all(np.isfinite(held[driven])):
+            return None
+        torque = np.where(np.isfinite(held), held, 0.0)
+        return float(np.sum(torque / self.vehicle.rolling_radius_m))
+
+    def _recorded_balance(self, t_s: float, primary: CycleOutput) -> PowerBalance | None:
+        """The power balance of the measured torques, with the primary's estimate."""
+        held = self.frames.held_torque_nm
+        if t_s - self.frames.held_torque_t_s > self.settings.torque_fresh_s:
+            return None
+        driven = self.vehicle.driven
+        if not np.all(np.isfinite(held[driven])):
+            return None
+        est = primary.estimate
+        v = self.vehicle
+        r = np.where(np.isfinite(est.rolling_radius_m), est.rolling_radius_m,
+                     v.rolling_radius_m)
+        torque = np.where(np.isfinite(held), held, 0.0)
+        slip = np.clip(np.nan_to_num(est.slip, nan=0.0), -0.99, 0.99)
+        loads = np.where(np.isfinite(est.normal_load_n), est.normal_load_n, 0.0)
+        return power_balance(torque / r, slip, est.speed_mps, self._f * loads,
+                             v.efficiency_positive, v.efficiency_negative, v.energy)

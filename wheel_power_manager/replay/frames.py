@@ -1,0 +1,70 @@
+"""Collect the samples that arrive between two control cycles into one SensorFrame, as the
+live node does between two timer ticks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.types import SensorFrame
+from ..core.vehicle import FloatArray
+from .events import GroundSpeedSample, ImuSample, WheelSample
+
+
+class FrameAssembler:
+    """The newest value of every channel since the last :meth:`take`.
+
+    A wheel that got no sample since the last cycle is NaN in the frame (no fresh sample);
+    the measured torque is also kept, with its time, for judging the recorded behaviour.
+    """
+
+    def __init__(self, n_wheels: int) -> None:
+        self.n = n_wheels
+        self._speed = np.full(n_wheels, np.nan)
+        self._torque = np.full(n_wheels, np.nan)
+        self._accel: FloatArray | None = None
+        self._gyro: FloatArray | None = None
+        self._ground: float | None = None
+        self._t_s: float | None = None
+        self._fresh = False
+        #: last measured torque per wheel (held between samples) and when it came
+        self.held_torque_nm = np.full(n_wheels, np.nan)
+        self.held_torque_t_s = -np.inf
+
+    def add_wheels(self, s: WheelSample) -> None:
+        got = np.isfinite(s.speed_radps)
+        self._speed[got] = s.speed_radps[got]
+        tq = np.isfinite(s.torque_nm)
+        if np.any(tq):
+            self._torque[tq] = s.torque_nm[tq]
+            self.held_torque_nm[tq] = s.torque_nm[tq]
+            self.held_torque_t_s = s.t_s
+        self._touch(s.t_s)
+
+    def add_imu(self, s: ImuSample) -> None:
+        if s.accel_mps2 is not None:
+            self._accel = s.accel_mps2
+        if s.gyro_radps is not None:
+            self._gyro = s.gyro_radps
+        self._touch(s.t_s)
+
+    def add_ground_speed(self, s: GroundSpeedSample) -> None:
+        self._ground = s.speed_mps
+        self._touch(s.t_s)
+
+    def _touch(self, t_s: float) -> None:
+        self._t_s = t_s if self._t_s is None else max(self._t_s, t_s)
+        self._fresh = True
+
+    def take(self) -> SensorFrame | None:
+        """The frame of everything received since the last call, or None if nothing came."""
+        if not self._fresh or self._t_s is None:
+            return None
+        frame = SensorFrame(t_s=self._t_s, wheel_speed_radps=self._speed,
+                            wheel_torque_nm=self._torque, accel_mps2=self._accel,
+                            gyro_radps=self._gyro, ground_speed_mps=self._ground)
+        self._speed = np.full(self.n, np.nan)
+        self._torque = np.full(self.n, np.nan)
+        self._accel = self._gyro = None
+        self._ground = None
+        self._fresh = False
+        return frame

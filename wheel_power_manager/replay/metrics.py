@@ -1,0 +1,220 @@
+"""What a replay adds up: energy per distance and efficiencies per strategy, wheel slips and
+mobility events.  Sums only (no per-cycle storage), so memory stays flat over long drives,
+and the totals of several bags add up into one merged report.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from ..core.efficiency import PowerBalance
+from ..core.types import AllocationStatus
+from ..core.vehicle import BoolArray, EnergySource, FloatArray
+
+#: a mobility index below this is reported as an event (0 = limit of mobility)
+MOBILITY_MARGIN = 0.1
+#: a wheel slipping more than this is a slip event
+SLIP_EVENT = 0.2
+#: events kept in a report; more are only counted
+MAX_EVENTS = 200
+
+
+@dataclass(frozen=True)
+class EnergyTotals:
+    """Time integrals of one strategy's power balance (J, m, s) and cycle counts."""
+
+    duration_s: float = 0.0
+    distance_m: float = 0.0
+    #: energy the source (engine or battery) delivers; traction only for a fuel source
+    source_j: float = 0.0
+    wheel_input_j: float = 0.0
+    output_j: float = 0.0
+    slip_loss_j: float = 0.0
+    driveline_loss_j: float = 0.0
+    rolling_loss_j: float = 0.0
+    #: traction the strategy did not deliver, |unallocated force| × speed, integrated
+    unmet_j: float = 0.0
+    cycles: int = 0
+    saturated_cycles: int = 0
+    fallback_cycles: int = 0
+    safe_state_cycles: int = 0
+
+    def __add__(self, other: EnergyTotals) -> EnergyTotals:
+        return EnergyTotals(*(getattr(self, f.name) + getattr(other, f.name)
+                              for f in fields(self)))
+
+    @property
+    def distance_km(self) -> float:
+        return self.distance_m / 1000.0
+
+    def consumption_per_km(self, energy: EnergySource) -> float:
+        """g/km for a fuel source (g_e × energy), Wh/km for electric; NaN without distance."""
+        if self.distance_m < 1.0:
+            return float("nan")
+        if energy.kind == "fuel":
+            grams = energy.specific_fuel_consumption_gpkwh * self.source_j / 3.6e6
+            return grams / self.distance_km
+        return self.source_j / 3600.0 / self.distance_km
+
+    @property
+    def traction_j(self) -> float:
+        """Σ F_x V_x integrated: the traction work done on the vehicle (traction phases)."""
+        return self.wheel_input_j - self.slip_loss_j
+
+    @property
+    def source_per_traction(self) -> float:
+        """Source energy per unit of traction work: what the split costs, independent of how
+        much traction a strategy delivered (lower is better)."""
+        return self.source_j / self.traction_j if self.traction_j > 0.0 else float("nan")
+
+    @property
+    def running_gear_efficiency(self) -> float:
+        """Useful traction energy over wheel input energy (traction phases)."""
+        return self.output_j / self.wheel_input_j if self.wheel_input_j > 0.0 else float("nan")
+
+    @property
+    def slip_efficiency(self) -> float:
+        return (1.0 - self.slip_loss_j / self.wheel_input_j if self.wheel_input_j > 0.0
+                else float("nan"))
+
+    @property
+    def driveline_efficiency(self) -> float:
+        total = self.wheel_input_j + self.driveline_loss_j
+        return self.wheel_input_j / total if total > 0.0 else float("nan")
+
+
+class EnergyMeter:
+    """Integrates one strategy's :class:`PowerBalance` over the cycles of a replay."""
+
+    def __init__(self, energy: EnergySource) -> None:
+        self.energy = energy
+        self.totals = EnergyTotals()
+        self._acc = np.zeros(9)
+        self._counts = np.zeros(4, dtype=np.int64)
+
+    def add(self, dt_s: float, speed_mps: float, b: PowerBalance,
+            status: AllocationStatus | None = None, safe_state: bool = False,
+            unmet_force_n: float = 0.0) -> None:
+        source = b.engine_w if self.energy.kind == "electric" else max(b.engine_w, 0.0)
+        traction = b.wheel_input_w > 0.0
+        self._acc += dt_s * np.array([
+            1.0, abs(speed_mps), source,
+            b.wheel_input_w if traction else 0.0, b.output_w if traction else 0.0,
+            b.slip_loss_w if traction else 0.0, b.driveline_loss_w if traction else 0.0,
+            b.rolling_loss_w,
+            abs(unmet_force_n * speed_mps) if np.isfinite(unmet_force_n) else 0.0])
+        self._counts += (1, status == AllocationStatus.SATURATED,
+                         status == AllocationStatus.FALLBACK, safe_state)
+
+    def result(self) -> EnergyTotals:
+        a, c = self._acc, self._counts
+        return EnergyTotals(float(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]),
+                            float(a[5]), float(a[6]), float(a[7]), float(a[8]), int(c[0]),
+                            int(c[1]), int(c[2]), int(c[3]))
+
+
+@dataclass(frozen=True)
+class MobilityEvent:
+    """An interval where the vehicle was near (or past) the limit of its mobility."""
+
+    start_s: float
+    end_s: float
+    min_p_x: float
+    min_p_mu: float
+    max_unallocated_force_n: float
+    source: str = ""
+
+    @property
+    def duration_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+class MobilityTracker:
+    """Opens an event when p_x or p_μ drops below :data:`MOBILITY_MARGIN` or the allocator
+    saturates, closes it when all recover."""
+
+    def __init__(self, margin: float = MOBILITY_MARGIN) -> None:
+        self.margin = margin
+        self.events: list[MobilityEvent] = []
+        self.count = 0
+        self._open: MobilityEvent | None = None
+
+    def add(self, t_s: float, p_x: float, p_mu: float, saturated: bool,
+            unallocated_force_n: float) -> None:
+        px = p_x if np.isfinite(p_x) else 1.0
+        pm = p_mu if np.isfinite(p_mu) else 1.0
+        active = px < self.margin or pm < self.margin or saturated
+        ev = self._open
+        if active:
+            unalloc = abs(unallocated_force_n) if np.isfinite(unallocated_force_n) else 0.0
+            if ev is None:
+                self._open = MobilityEvent(t_s, t_s, px, pm, unalloc)
+            else:
+                self._open = replace(ev, end_s=t_s, min_p_x=min(ev.min_p_x, px),
+                                     min_p_mu=min(ev.min_p_mu, pm),
+                                     max_unallocated_force_n=max(ev.max_unallocated_force_n,
+                                                                 unalloc))
+        elif ev is not None:
+            self._close()
+
+    def _close(self) -> None:
+        if self._open is not None:
+            self.count += 1
+            if len(self.events) < MAX_EVENTS:
+                self.events.append(self._open)
+            self._open = None
+
+    def finish(self) -> None:
+        self._close()
+
+
+@dataclass(frozen=True)
+class SlipSummary:
+    """Per wheel (vehicle order): largest |slip|, time above :data:`SLIP_EVENT`, events."""
+
+    wheel_names: tuple[str, ...]
+    max_abs_slip: tuple[float, ...]
+    time_over_s: tuple[float, ...]
+    events: tuple[int, ...]
+    mean_abs_slip: tuple[float, ...] = field(default=())
+
+    def __add__(self, other: SlipSummary) -> SlipSummary:
+        if other.wheel_names != self.wheel_names:
+            raise ValueError("slip summaries of different vehicles cannot be merged")
+        return SlipSummary(
+            self.wheel_names,
+            tuple(np.fmax(self.max_abs_slip, other.max_abs_slip).tolist()),
+            tuple(np.add(self.time_over_s, other.time_over_s).tolist()),
+            tuple(int(x) for x in np.add(self.events, other.events)),
+            (),
+        )
+
+
+class SlipTracker:
+    def __init__(self, wheel_names: tuple[str, ...], threshold: float = SLIP_EVENT) -> None:
+        n = len(wheel_names)
+        self.names = wheel_names
+        self.threshold = threshold
+        self._max = np.zeros(n)
+        self._over_s = np.zeros(n)
+        self._events = np.zeros(n, dtype=np.int64)
+        self._was_over = np.zeros(n, dtype=bool)
+        self._sum = np.zeros(n)
+        self._time = 0.0
+
+    def add(self, dt_s: float, slip: FloatArray, valid: BoolArray) -> None:
+        s = np.where(np.asarray(valid, dtype=bool) & np.isfinite(slip), np.abs(slip), 0.0)
+        over = s > self.threshold
+        self._max = np.maximum(self._max, s)
+        self._over_s += dt_s * over
+        self._events += over & ~self._was_over
+        self._was_over = over
+        self._sum += dt_s * s
+        self._time += dt_s
+
+    def result(self) -> SlipSummary:
+        mean = self._sum / self._time if self._time > 0 else self._sum
+        return SlipSummary(self.names, tuple(self._max.tolist()), tuple(self._over_s.tolist()),
+                           tuple(int(x) for x in self._events), tuple(mean.tolist()))

@@ -1,0 +1,163 @@
+"""The control loop a pipeline-running node wraps: an accepted wheel sample (or the
+watchdog) → ``Pipeline.step`` → the gated command to the topics and to every in-process
+sink (the CAN side) → status, diagnostics, observers (the power monitor).
+
+Event-driven on wheel states, so the latency from input arrival to command is one pipeline
+step; the watchdog steps with no new data when wheel states stop, so the safety gate's
+staleness ramp runs on time even when nothing arrives.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from msg_adapters.ros_inputs import WheelReading
+
+from ..core.types import SensorFrame, TorqueCommand
+from ..diagnostics import ERROR, OK, STALE, Diagnostic
+from ..pipeline import CycleOutput, Pipeline
+from .inputs import SensorInputs
+from .outputs import CyclePublishers
+
+CommandSink = Callable[[TorqueCommand], None]
+CycleObserver = Callable[[CycleOutput], None]
+
+
+@dataclass
+class LatencyProbe:
+    """Input-arrival → command-out times (s, perf_counter), kept for the benchmark."""
+
+    enabled: bool = False
+    samples_s: list[float] = field(default_factory=list)
+
+    def add(self, t0: float) -> None:
+        if self.enabled:
+            self.samples_s.append(time.perf_counter() - t0)
+
+
+class ControlLoop:
+    def __init__(self, pipeline: Pipeline, inputs: SensorInputs, publishers: CyclePublishers,
+                 *, now_s: Callable[[], float], log_error: Callable[[str], None]) -> None:
+        self.pipeline = pipeline
+        self.inputs = inputs
+        self.publishers = publishers
+        self.now_s = now_s
+        self.log_error = log_error
+        self.sinks: list[CommandSink] = []
+        self.observers: list[CycleObserver] = []
+        self.active = False
+        self.latency = LatencyProbe()
+        self.last_output: CycleOutput | None = None
+        self.last_command: TorqueCommand | None = None
+        self.cycles = 0
+        #: accepted wheel samples since activation
+        self.wheel_samples = 0
+        self._last_step_s = -np.inf
+        self._t_in: float | None = None
+        self._estop_reason = ""
+        self._fault = ""
+
+    @property
+    def period_s(self) -> float:
+        return self.pipeline.period_s
+
+    # -- entry points ------------------------------------------------------------------------
+    def on_wheels(self, t_s: float, reading: WheelReading) -> None:
+        if not self.active:
+            return
+        self.wheel_samples += 1
+        self._t_in = time.perf_counter()
+        self.step(t_s, self.inputs.frame(t_s, reading))
+        self._t_in = None
+
+    def watchdog(self) -> None:
+        """Timer callback at the control rate: step without data when nothing came in."""
+        if not self.active:
+            return
+        t_s = self.now_s()
+        if t_s - self._last_step_s < 0.9 * self.period_s:
+            return
+        if self.wheel_samples == 0:
+            # Nothing to estimate from yet: stepping the pipeline would initialise the
+            # estimator from an empty frame (it then distrusts the first real samples).
+            # The drives get zero, the diagnostics say why.
+            self._last_step_s = t_s
+            self.send_zero(t_s, reason="no wheel states yet")
+            self.publish_diagnostics(t_s)
+            return
+        self.step(t_s, None)
+
+    def step(self, t_s: float, frame: SensorFrame | None) -> None:
+        self._last_step_s = t_s
+        demand = self.inputs.take_demand()
+        try:
+            out = self.pipeline.step(t_s, frame, demand)
+        except Exception as exc:  # the loop must survive and go safe
+            self._fault = f"pipeline step failed: {type(exc).__name__}: {exc}"
+            self.log_error(self._fault)
+            self.send_zero(t_s, reason=self._fault)
+            return
+        self._fault = ""
+        self.cycles += 1
+        self.last_output = out
+        self._send(out.command)
+        self.publishers.publish_status(out)
+        self.publish_diagnostics(t_s, out)
+        for observer in self.observers:
+            observer(out)
+
+    # -- outputs -----------------------------------------------------------------------------
+    def _send(self, cmd: TorqueCommand) -> None:
+        self.last_command = cmd
+        self.publishers.commands.publish(cmd)
+        for sink in self.sinks:
+            try:
+                sink(cmd)
+            except Exception as exc:  # a CAN error must not stop the topics
+                self._fault = f"command sink failed: {exc}"
+                self.log_error(self._fault)
+        if self._t_in is not None:
+            # input arrival → command on the topics and the CAN side; status comes after
+            self.latency.add(self._t_in)
+            self._t_in = None
+
+    def send_zero(self, t_s: float, reason: str = "zero torque") -> None:
+        """Zero torque to the topics and sinks now, and restart the gate's ramp from zero."""
+        cmd = TorqueCommand(t_s=t_s, torque_nm=np.zeros(self.pipeline.vehicle.n_wheels),
+                            safe_state=True, reasons=(reason,))
+        self._send(cmd)
+        self.pipeline.gate.reset()
+
+    def extra_diagnostics(self) -> list[Diagnostic]:
+        out = []
+        if self.active and self.wheel_samples == 0:
+            out.append(Diagnostic("safety_gate", STALE, "no wheel states yet"))
+        out += [Diagnostic("emergency_stop", ERROR if self.pipeline.gate.emergency_stop else OK,
+                          self._estop_reason if self.pipeline.gate.emergency_stop
+                          else "not latched")]
+        if self._fault:
+            out.append(Diagnostic("control_loop", ERROR, self._fault))
+        return out
+
+    def publish_diagnostics(self, t_s: float, out: CycleOutput | None = None,
+                            force: bool = False) -> None:
+        diags = list(out.diagnostics) if out is not None else []
+        if force or self.inputs.has_recent_rejections() or self.publishers.diagnostics.rate.due(
+                t_s):
+            diags += self.inputs.diagnostics()
+            force = True
+        diags += self.extra_diagnostics()
+        self.publishers.diagnostics.publish(t_s, diags, force=force)
+
+    # -- e-stop ------------------------------------------------------------------------------
+    def set_emergency_stop(self, active: bool, reason: str) -> None:
+        self._estop_reason = reason if active else ""
+        self.pipeline.set_emergency_stop(active, reason)
+        t_s = self.now_s()
+        if self.active:
+            self.step(t_s, None)  # the ramp starts now, not at the next sample
+        self.publish_diagnostics(t_s, force=True)

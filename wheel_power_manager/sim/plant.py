@@ -1,0 +1,405 @@
+"""Planar 2m×2n vehicle plant: chassis (x, y, yaw), wheel spin, suspension normal loads.
+
+State: chassis velocities at the CG in the body frame (``vx``, ``vy``, yaw rate ``r``), path
+distance, elevation, heading; wheel angular speeds ω_i (so slip is a state, not an input);
+chassis heave/pitch/roll on one spring + damper per wheel, driven by the load transfer and
+the road micro-profile, giving the normal loads R_z,i.  Everything is vectorised over
+wheels; the loop over time is the caller's (1 kHz or faster).
+
+Integration (fixed step ``dt``):
+- wheel spin is *linearly implicit*: ``ω⁺ = ω + dt (T − r F(ω)) / (J + dt r ∂F/∂ω)``.  The
+  tyre's slip stiffness makes the spin mode ~1 ms at 5 m/s and far faster near standstill,
+  so explicit Euler would blow up; the implicit step is unconditionally stable for the
+  stable branch (∂F/∂ω is floored at 0 beyond the force peak, where spin-up is physical).
+  The force the chassis receives is the same linearised ``F(ω) + ∂F/∂ω (ω⁺ − ω)``, so the
+  energy books close exactly.
+- chassis and suspension are semi-implicit Euler (velocities first, positions with the new
+  velocities); work is booked with mid-step velocities, which makes ½mv² change equal the
+  booked work to rounding.
+- low-speed slip: ``s = (ω r − u) / max(|ω r|, |u|, v_eps)``.  For driving (ω r > u) this is
+  the paper's ``1 − V/(ω r)``; braking is bounded to [−1, 0]; near standstill the floor
+  ``v_eps`` (0.3 m/s) keeps it finite — a wheel turning at standstill sees a large but
+  finite slip and the implicit step handles the stiffness this causes.
+- lateral slip angle ``w / max(|u|, v_lat_floor)`` (floor 3 m/s): below the floor the side
+  force acts as a strong damper, which keeps the explicit yaw step stable at 1 kHz.
+
+Tyre: the core's Magic Formula (``core.tire``) for F_x; side force with the same cornering
+stiffness B C μ R_z and a friction ellipse, ``F_y,max = sqrt((μ R_z)² − F_x²)``.  Rolling
+resistance f R_z acts on the chassis against the wheel's travel (the paper's R_x), not on the
+wheel, so the wheel input power is ``T ω = F_x ω r`` (eq. 6).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.loads import normal_loads_n
+from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
+from ..errors import InputError
+from .terrain import PathTerrain, TerrainSample
+
+V_EPS_MPS = 0.3
+V_LAT_FLOOR_MPS = 3.0
+#: rolling resistance fades in over this speed (tanh), so a parked vehicle is not pushed
+V_ROLL_MPS = 0.05
+#: the terrain is looked up every this many steps; the road input to the
+#: suspension is interpolated linearly in between, μ, f and the tyre shape are held (10 ms:
+#: 5 cm of road at 5 m/s, the grid spacing; at 20 m/s wavelengths below ~0.4 m are
+#: smoothed, which the tyre's contact patch does anyway)
+TERRAIN_EVERY = 10
+
+
+@dataclass(frozen=True)
+class PlantOptions:
+    """Deviations and model options of one plant.
+
+    ``radius_scale``: per-wheel factor on the nominal rolling radius (1.02 = 2 % larger tyre).
+    ``preload_scale``: per-wheel factor on the static spring preload (uneven springs or
+    ride-height: shifts load among wheels of a statically indeterminate vehicle).
+    ``radius_load_sensitivity_mpn``: rolling radius loss per N of load above the static
+    load (m/N; a radial truck tyre is ~1/3 of its deflection, e.g. 3e-7 m/N).
+    """
+
+    radius_scale: FloatArray | None = None
+    preload_scale: FloatArray | None = None
+    radius_load_sensitivity_mpn: float = 0.0
+    initial_speed_mps: float = 0.0
+    #: roll inertia as a fraction of m (track/2)²; pitch inertia is taken equal to yaw
+    roll_inertia_factor: float = 0.35
+
+
+@dataclass(frozen=True)
+class WheelForces:
+    """Per-wheel results of the last step (wheel order), all in SI units."""
+
+    slip: FloatArray
+    force_long_n: FloatArray
+    force_lat_n: FloatArray
+    normal_load_n: FloatArray
+    rolling_resistance_n: FloatArray
+    radius_m: FloatArray
+    friction: FloatArray
+
+
+class EnergyBooks:
+    """Where the wheel input energy went since the start, J (the input itself is
+    ``Plant.wheel_input_j()``)."""
+
+    __slots__ = ("drag_j", "lat_slip_j", "rolling_j", "slip_j")
+
+    def __init__(self) -> None:
+        self.slip_j = 0.0
+        self.lat_slip_j = 0.0
+        self.rolling_j = 0.0
+        self.drag_j = 0.0
+
+
+class Plant:
+    """The vehicle on its terrain.  ``step(torque, dt)`` advances by one plant step."""
+
+    def __init__(self, vehicle: VehicleParams, terrain: PathTerrain,
+                 options: PlantOptions | None = None) -> None:
+        opt = options or PlantOptions()
+        n = vehicle.n_wheels
+        if terrain.n_wheels != n:
+            raise InputError(f"Plant: terrain has {terrain.n_wheels} wheels, vehicle {n}")
+        self.vehicle = vehicle
+        self.terrain = terrain
+        self.options = opt
+        self.m = vehicle.mass_kg
+        self.iz = vehicle.yaw_inertia_kgm2
+        self.ip = vehicle.yaw_inertia_kgm2
+        half_track = float(np.mean([a.track_m for a in vehicle.axles])) / 2.0
+        self.ir = opt.roll_inertia_factor * self.m * half_track ** 2
+        self.h = vehicle.cg_height_m
+        self.a = vehicle.wheel_x_m - vehicle.cg_x_m
+        self.b = vehicle.wheel_y_m - vehicle.cg_y_m
+        self.k = vehicle.suspension_stiffness_npm.copy()
+        self.c = vehicle.suspension_damping_nspm.copy()
+        self.j = vehicle.wheel_inertia_kgm2.copy()
+        scale = np.ones(n) if opt.radius_scale is None else np.asarray(opt.radius_scale, float)
+        self.r0 = vehicle.rolling_radius_m * scale
+        self.drag_k = 0.5 * vehicle.air_density_kgpm3 * vehicle.drag_area_m2
+        static = normal_loads_n(vehicle)
+        pre = np.ones(n) if opt.preload_scale is None else np.asarray(opt.preload_scale, float)
+        self.static_load_n = static
+        self.delta0 = static / self.k * pre
+        self.steer_rad = np.zeros(n)
+        self._cs = np.ones(n)
+        self._sn = np.zeros(n)
+        # chassis
+        self.t_s = 0.0
+        self.s_m = 0.0
+        self.elev_m = 0.0
+        self.psi = 0.0
+        self.y_m = 0.0
+        self.vx = float(opt.initial_speed_mps)
+        self.vy = 0.0
+        self.r = 0.0
+        self.ax = 0.0
+        self.ay = 0.0
+        self.omega = np.full(n, self.vx) / self.r0
+        # suspension: heave z (up), pitch p (nose up), roll q (left up), and rates
+        self._qq = np.zeros(6)  # [q, q̇], updated in place
+        self._weight = self.m * GRAVITY_MPS2
+        self._g = self._geometry()
+        self._kg = self._g * self.k
+        self._cg = self._g * self.c
+        self._kdelta0 = self.k * self.delta0
+        self._c = self.c.copy()
+        self._ones = np.ones(n)
+        self._sens = float(opt.radius_load_sensitivity_mpn)
+        self.n = n
+        self._inv_inertia = np.array([1.0 / self.m, 1.0 / self.ip, 1.0 / self.ir])
+        self._inv_inertia_dt = self._inv_inertia * 1e-3
+        self._kcg = np.vstack((self._kg, self._cg))
+        self._dt = -1.0
+        self._slow_k = TERRAIN_EVERY
+        self._wheel_m = self._wheel_matrix()
+        self._force_m = self._force_matrix()
+        self._settle_suspension()
+        self.books = EnergyBooks()
+        #: per-wheel ∫max(Tω, 0)dt and ∫min(Tω, 0)dt, J: the driveline's branch losses
+        #: follow from these exactly (η⁺ on positive flow, η⁻ on negative)
+        self._wheel_pos = np.zeros(n)
+        self._wheel_all = np.zeros(n)
+        self.wheel_torque_nm = np.zeros(n)
+        self.omega_mid = self.omega.copy()
+        f = self._forces_now()
+        self._last = (f.slip, f.force_long_n, f.force_lat_n, f.normal_load_n,
+                      f.rolling_resistance_n, f.radius_m, f.friction)
+
+    # ------------------------------------------------------------------ set-up helpers
+    def _geometry(self) -> FloatArray:
+        return np.vstack([np.ones_like(self.a), self.a, self.b])  # 3 × n
+
+    def _settle_suspension(self) -> None:
+        """Static equilibrium on the initial grade: K q = the load change from level."""
+        g = self._geometry()
+        th = self.terrain.grade_rad(0.0)
+        road = self.terrain.sample(self.s_m + self.a).road_z_m
+        w = self.m * GRAVITY_MPS2
+        kmat = (g * self.k) @ g.T
+        # At rest on a grade the tyres hold W sin θ at ground level: a nose-up moment h W sin θ.
+        rhs = (g * self.k) @ (self.delta0 + road) - np.array(
+            [w * math.cos(th), -self.h * w * math.sin(th), 0.0])
+        self._qq[:3] = np.linalg.solve(kmat, rhs)
+
+    def _forces_now(self) -> WheelForces:
+        ts = self.terrain.sample(self.s_m + self.a)
+        rz = self._normal_loads(ts)
+        n = self.vehicle.n_wheels
+        return WheelForces(np.zeros(n), np.zeros(n), np.zeros(n), rz,
+                           ts.rolling_resistance * rz, self._radius(rz), ts.friction)
+
+    def _normal_loads(self, ts: TerrainSample) -> FloatArray:
+        q, qd = self.q, self.qd
+        comp = self.delta0 + ts.road_z_m - (q[0] + q[1] * self.a + q[2] * self.b)
+        rate = ts.road_slope * self.vx - (qd[0] + qd[1] * self.a + qd[2] * self.b)
+        return np.maximum(self.k * comp + self.c * rate, 0.0)
+
+    def _radius(self, rz: FloatArray) -> FloatArray:
+        sens = self.options.radius_load_sensitivity_mpn
+        if sens == 0.0:
+            return self.r0
+        return np.asarray(self.r0 - sens * (rz - self.static_load_n), dtype=float)
+
+    # ------------------------------------------------------------------ public
+    def set_steer(self, steer_rad: FloatArray) -> None:
+        """Road-wheel steer angles (left +), rad; held until changed."""
+        self.steer_rad = np.asarray(steer_rad, dtype=float).copy()
+        self._cs = np.cos(self.steer_rad)
+        self._sn = np.sin(self.steer_rad)
+        self._wheel_m = self._wheel_matrix()
+        self._force_m = self._force_matrix()
+
+    def _sample_slow(self, dt: float) -> None:
+        """Sample the terrain now and where the wheels will be ``TERRAIN_EVERY`` steps on;
+        between the two the road input is interpolated linearly, μ, f, B, C, E are held."""
+        horizon = TERRAIN_EVERY * dt * self.vx
+        rows, shape = self.terrain.fields(self.s_m + self.a)
+        ahead, _ = self.terrain.fields(self.s_m + self.a + horizon)
+        road0 = self._kdelta0 + self.k * rows[:, 2] + self._c * rows[:, 3] * self.vx
+        road1 = self._kdelta0 + self.k * ahead[:, 2] + self._c * ahead[:, 3] * self.vx
+        self._road0 = road0
+        self._droad = (road1 - road0) * (1.0 / TERRAIN_EVERY)
+        self._mu = rows[:, 0].copy()
+        self._froll = rows[:, 1].copy()
+        bb, cc, ee = shape.T
+        self._b_mf, self._e_mf = bb.copy(), ee.copy()
+        self._c_mf = cc.copy()
+        self._bc = bb * cc
+        self._grade = self.terrain.grade_rad(self.s_m)
+        self._sin_g = math.sin(self._grade)
+        self._weight_cos = self._weight * math.cos(self._grade)
+        # tanh(u / 0.05) is 1 to 1e-4 above 0.25 m/s: skip it while every wheel is faster
+        self._roll_full = bool(self.vx > 0.5 and abs(self.r) * float(np.max(np.abs(self.b)))
+                               < 0.1)
+        self._slow_k = 0
+
+    def step(self, wheel_torque_nm: FloatArray, dt: float) -> None:
+        """Advance by ``dt`` seconds with the given torques at the wheels (N·m).
+
+        Written for speed: each line is one or two numpy calls on n-wheel arrays (a call
+        costs ~1 µs on 8 elements on this machine, so the number of calls is the cost)."""
+        if self._slow_k >= TERRAIN_EVERY or dt != self._dt:
+            if dt != self._dt:
+                self._set_dt(dt)
+            self._sample_slow(dt)
+        k_slow = self._slow_k
+        self._slow_k = k_slow + 1
+        vx, vy, r = self.vx, self.vy, self.r
+        om = self.omega
+        rz = np.maximum(self._road0 + self._droad * k_slow - self._qq @ self._kcg, 0.0)
+        if self._sens == 0.0:
+            rad, dt_rad, j_over_r = self.r0, self._dt_r0, self._j_over_r0
+        else:
+            rad = self._radius(rz)
+            dt_rad, j_over_r = rad * dt, self.j / rad
+        uw = np.array((vx, vy, r)) @ self._wheel_m
+        u = uw[:self.n]
+        vt = om * rad
+        inv_den = 1.0 / np.maximum(np.maximum(np.abs(vt), np.abs(u)), V_EPS_MPS)
+        slip = (vt - u) * inv_den
+        # Magic Formula (the core.tire formula, inlined so F and its slope share the work)
+        d = self._mu * rz
+        x = self._b_mf * slip
+        phi = x - self._e_mf * (x - np.arctan(x))
+        cat = self._c_mf * np.arctan(phi)
+        f0 = d * np.sin(cat)
+        # dF/dω for the implicit step, without the factor (1 − E + E/(1 + x²)) ≤ 1: a
+        # slightly stiffer Jacobian, i.e. it errs on the stable (over-damped) side.
+        kw = np.maximum(d * np.cos(cat), 0.0) * (self._bc / (phi * phi + 1.0)) * (rad * inv_den)
+        torque = np.asarray(wheel_torque_nm, dtype=float)
+        # Wheels and chassis implicitly together (linearised): F_i = f0 + kw (Δω_i − Δu/r_i),
+        # J Δω_i = dt (T_i − r_i F_i), m Δu = dt (Σ F_i − rest).  Eliminating Δω_i gives
+        # F_i = F_i^w − kw J Δu / (r D_i), D_i = J + dt r kw, and a scalar equation for Δu.
+        # Without the chassis term the tyre would see the new ω against the old speed: a
+        # one-step lag that biases the slip by ~10 % while accelerating.
+        g = 1.0 / (self.j + dt_rad * kw)
+        a_w = torque * dt - dt_rad * f0
+        kwg = kw * g
+        f_w = f0 + kwg * a_w
+        if self._roll_full:
+            roll = self._froll * rz
+        else:
+            roll = (self._froll * rz) * np.tanh(u * (1.0 / V_ROLL_MPS))
+        sin_g = self._sin_g
+        drag = self.drag_k * vx * abs(vx)
+        rest = drag + self._weight * sin_g - self.m * vy * r
+        du = dt * (float((f_w - roll) @ self._ones) - rest) / (
+            self.m + dt * float(kwg @ j_over_r))
+        d_om = (a_w + (dt * du) * kw) * g
+        om_new = om + d_om
+        fl = f0 + kw * (d_om - du / rad)
+        # side force inside the friction ellipse, cornering stiffness B C F_y,max
+        fy_max = np.sqrt(np.maximum((d - fl) * (d + fl), 0.0))
+        # fs is minus the side force (it opposes w); _force_m accounts for the sign
+        fs = fy_max * np.tanh(self._bc * uw[self.n:] / np.maximum(np.abs(u), V_LAT_FLOOR_MPS))
+        fl_ch = fl - roll
+        fx, fy, mz = (self._force_m @ np.concatenate((fl_ch, fs))).tolist()
+        m = self.m
+        ax_body = (fx - drag - self._weight * sin_g) / m
+        vx_new = vx + dt * (ax_body + vy * r)
+        vy_new = vy + dt * (fy / m - vx * r)
+        r_new = r + dt * mz / self.iz
+        vx_m, vy_m, r_m = 0.5 * (vx + vx_new), 0.5 * (vy + vy_new), 0.5 * (r + r_new)
+        om_m = om + 0.5 * d_om
+        uw_m = np.array((vx_m, vy_m, r_m)) @ self._wheel_m
+        u_m = uw_m[:self.n]
+        p_dt = torque * om_m * dt
+        bk = self.books
+        # slip: F (ω r − u); lateral: −F_y w (fs is −F_y); rolling: R u
+        bk.slip_j += float(fl @ (rad * om_m - u_m)) * dt
+        bk.lat_slip_j += float(fs @ uw_m[self.n:]) * dt
+        bk.rolling_j += float(roll @ u_m) * dt
+        bk.drag_j += drag * vx_m * dt
+        self._wheel_pos += np.maximum(p_dt, 0.0)
+        self._wheel_all += p_dt
+        # suspension: semi-implicit Euler on heave, pitch, roll (G @ R_z = Σ R, Σ R a, Σ R b)
+        gen = self._g @ rz + np.array((-self._weight_cos, self.h * fx, self.h * fy))
+        qd = self._qq[3:]
+        qd += gen * self._inv_inertia_dt
+        self._qq[:3] += qd * dt
+        # chassis pose along the path
+        self.s_m += vx_m * dt
+        self.elev_m += sin_g * vx_m * dt
+        self.psi += r_m * dt
+        self.y_m += vy_m * dt
+        self.vx, self.vy, self.r = vx_new, vy_new, r_new
+        self.ax, self.ay = ax_body, fy / m
+        self.omega = om_new
+        self.omega_mid = om_m
+        self.t_s += dt
+        self.wheel_torque_nm = torque
+        self._last = (slip, fl, fs, rz, roll, rad, self._mu)
+
+    def _set_dt(self, dt: float) -> None:
+        self._dt = dt
+        self._inv_inertia_dt = self._inv_inertia * dt
+        self._dt_r0 = self.r0 * dt
+        self._j_over_r0 = self.j / self.r0
+
+    @property
+    def q(self) -> FloatArray:
+        """Heave (m, up), pitch (rad, nose up), roll (rad, left up) of the chassis."""
+        return np.asarray(self._qq[:3].copy(), dtype=float)
+
+    @property
+    def qd(self) -> FloatArray:
+        return np.asarray(self._qq[3:].copy(), dtype=float)
+
+    @property
+    def wheel_pos_j(self) -> FloatArray:
+        """Per wheel ∫max(T ω, 0) dt, J (power flowing into the wheel)."""
+        return np.asarray(self._wheel_pos.copy(), dtype=float)
+
+    @property
+    def wheel_neg_j(self) -> FloatArray:
+        """Per wheel ∫min(T ω, 0) dt, J (power flowing back from the wheel, ≤ 0)."""
+        return np.asarray(self._wheel_all - self._wheel_pos, dtype=float)
+
+    def _wheel_matrix(self) -> FloatArray:
+        """(3, 2n): [vx, vy, r] → [u (wheel-frame longitudinal), w (lateral)] per wheel."""
+        n = self.n
+        vx_row = np.concatenate((self._cs, -self._sn))
+        vy_row = np.concatenate((self._sn, self._cs))
+        # contact-point velocity vx − b r, vy + a r, rotated into the wheel frame
+        r_row = np.concatenate((-self.b * self._cs + self.a * self._sn,
+                                self.b * self._sn + self.a * self._cs))
+        m = np.vstack((vx_row, vy_row, r_row))
+        assert m.shape == (3, 2 * n)
+        return m
+
+    def _force_matrix(self) -> FloatArray:
+        """(3, 2n): [F_l − R (wheel frame), −F_s] per wheel → [ΣF_x, ΣF_y, M_z] (body, CG)."""
+        cs, sn, a, b = self._cs, self._sn, self.a, self.b
+        return np.vstack((np.concatenate((cs, sn)), np.concatenate((sn, -cs)),
+                          np.concatenate((a * sn - b * cs, -a * cs - b * sn))))
+
+    @property
+    def forces(self) -> WheelForces:
+        """Per-wheel tyre quantities of the last step."""
+        slip, fl, fs_neg, rz, roll, rad, mu = self._last
+        return WheelForces(slip, fl, -fs_neg, rz, roll, rad, mu)
+
+    # ------------------------------------------------------------------ energy
+    def wheel_input_j(self) -> float:
+        """Σ∫T_i ω_i dt since the start, J (eq. 6 integrated)."""
+        return float(np.sum(self.wheel_pos_j) + np.sum(self.wheel_neg_j))
+
+    def kinetic_j(self) -> float:
+        """Planar kinetic energy: chassis translation + yaw + wheel spin, J."""
+        return float(0.5 * self.m * (self.vx ** 2 + self.vy ** 2) + 0.5 * self.iz * self.r ** 2
+                     + 0.5 * float(self.j @ (self.omega ** 2)))
+
+    def potential_j(self) -> float:
+        """m g h relative to the start, J."""
+        return float(self.m * GRAVITY_MPS2 * self.elev_m)
+
+    def speed_of_wheels_mps(self) -> FloatArray:
+        """Theoretical wheel velocities ω r, m/s."""
+        return np.asarray(self.omega * self.forces.radius_m, dtype=float)
