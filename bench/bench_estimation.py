@@ -1,6 +1,6 @@
 """Cost of one WheelStateEstimator.step for 4, 8 and 16 wheels (min / p50 / p99 / max, µs).
 
-Run: ``.venv/bin/python bench/bench_estimation.py [--steps N]``.  Frames are synthetic
+Run: ``.venv/bin/python bench/bench_estimation.py [--steps N | --quick]``.  Frames are synthetic
 (steady acceleration, small slip, noisy sensors, ground speed at 10 Hz, known torques), so
 every branch of a normal cycle runs: wheel bank, gate, tyre inverse, stacked filterpy update,
 radius calibration on ground-speed cycles, loads, friction.  The machine is shared: figures
@@ -99,7 +99,10 @@ def reference_kf_us(steps: int) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--quick", action="store_true", help="500 steps (make bench)")
     args = ap.parse_args()
+    if args.quick:
+        args.steps = 500
     print(f"estimator step cost, {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()} (shared machine: noisy)")
     print(f"reference: bare filterpy KF predict+update p50 {reference_kf_us(args.steps):.1f} µs")

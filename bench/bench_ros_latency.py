@@ -5,7 +5,8 @@ a separate probe process publishes ``wheel_states`` (and the demand) at a fixed 
 real DDS and receives ``wheel_power/torque_commands``.  Printed per rate:
 
 - in-node latency: from the wheel_states callback entry to the command published (the whole
-  control path: decode, frame, Pipeline.step, publish), p50 / p99 / max;
+  control path: decode, frame, Pipeline.step, publish), p50 / p99 / max, and the ROS part
+  of it (in-node minus Pipeline.step in the same cycle);
 - end-to-end (100 Hz only): probe publish → probe receive of the next command, two
   inter-process DDS hops included (a command is matched to the newest input sent before
   it, so a latency beyond one period would be under-reported: compare with in-node);
@@ -52,6 +53,7 @@ def _stats_ms(samples_s: list[float]) -> dict[str, float]:
 def probe_main(rate_hz: float, duration_s: float, warmup_s: float) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.utilities import try_shutdown
     from ros_harness import Probe  # type: ignore[import-not-found]
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -103,7 +105,7 @@ def probe_main(rate_hz: float, duration_s: float, warmup_s: float) -> int:
     ex.shutdown(timeout_sec=1.0)
     th.join(timeout=2.0)
     node.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    try_shutdown(context=ctx)
     with lock:
         r = [t for t in recv if t >= (sent[0] if sent else 0.0)]
     e2e = []
@@ -124,6 +126,7 @@ def run_rate(rate_hz: float, duration_s: float, warmup_s: float) -> dict[str, An
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+    from rclpy.utilities import try_shutdown
 
     from wheel_power_manager.ros.composed import build_suite
 
@@ -159,6 +162,7 @@ def run_rate(rate_hz: float, duration_s: float, warmup_s: float) -> dict[str, An
         time.sleep(0.01)
     time.sleep(warmup_s)
     control.latency.samples_s.clear()
+    control.latency.step_s.clear()
     control.latency.enabled = True
     cpu0, wall0, cycles0 = time.process_time(), time.perf_counter(), control.cycles
     time.sleep(duration_s)
@@ -167,13 +171,17 @@ def run_rate(rate_hz: float, duration_s: float, warmup_s: float) -> dict[str, An
     stdout, _ = proc.communicate(timeout=60.0)
     probe = json.loads(stdout.decode().strip().splitlines()[-1])
     in_node = _stats_ms(list(control.latency.samples_s))
+    k = min(len(control.latency.samples_s), len(control.latency.step_s))
+    overhead = _stats_ms([a - b for a, b in zip(control.latency.samples_s[:k],
+                                                  control.latency.step_s[:k], strict=True)])
     ex.shutdown(timeout_sec=1.0)
     th.join(timeout=2.0)
     for n in suite.nodes:
         n.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    try_shutdown(context=ctx)
     ratio = probe["received"] / max(probe["sent"], 1)
-    return {"rate_hz": rate_hz, "in_node_ms": in_node, "e2e_ms": probe["e2e"],
+    return {"rate_hz": rate_hz, "in_node_ms": in_node, "ros_overhead_ms": overhead,
+            "e2e_ms": probe["e2e"],
             "sent": probe["sent"], "received": probe["received"], "out_in_ratio": ratio,
             "cycles_per_s": (cycles1 - cycles0) / (wall1 - wall0),
             "cpu_pct": 100.0 * (cpu1 - cpu0) / (wall1 - wall0),
@@ -220,14 +228,15 @@ def main() -> int:
     alone = pipeline_alone()
     print(f"Pipeline.step alone: p50 {alone['p50']:.3f} ms, p99 {alone['p99']:.3f} ms, "
           f"max {alone['max']:.2f} ms")
-    print(f"{'rate Hz':>8} {'in-node p50':>11} {'p99':>7} {'max':>7} {'e2e p50':>8} "
-          f"{'p99':>7} {'out/in':>7} {'cycles/s':>9} {'CPU %':>6}  sustained")
+    print(f"{'rate Hz':>8} {'in-node p50':>11} {'p99':>7} {'max':>7} {'ROS p50':>8} "
+          f"{'p99':>7} {'e2e p50':>8} {'p99':>7} {'out/in':>7} {'cycles/s':>9} {'CPU %':>6}"
+          "  sustained")
     best = 0.0
     for rate in a.rates:
         r = run_rate(rate, duration, a.warmup)
-        n, e = r["in_node_ms"], r["e2e_ms"]
+        n, e, o = r["in_node_ms"], r["e2e_ms"], r["ros_overhead_ms"]
         print(f"{rate:8.0f} {n['p50']:11.3f} {n['p99']:7.3f} {n['max']:7.2f} "
-              f"{e['p50']:8.3f} {e['p99']:7.3f} {r['out_in_ratio']:7.3f} "
+              f"{o['p50']:8.3f} {o['p99']:7.3f} {e['p50']:8.3f} {e['p99']:7.3f} {r['out_in_ratio']:7.3f} "
               f"{r['cycles_per_s']:9.1f} {r['cpu_pct']:6.1f}  {'yes' if r['sustained'] else 'no'}",
               flush=True)
         if r["sustained"]:

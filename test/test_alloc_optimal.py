@@ -26,6 +26,10 @@ from wheel_power_manager.core.types import AllocationProblem, AllocationStatus
 
 N_FEASIBLE = 1500
 N_INFEASIBLE = 500
+# OSQP's wall-clock limit is a real-time safety net; on a shared CI machine a descheduled
+# test process would hit it and the result would depend on the load.  These tests check the
+# algorithm, so they give it room (the limit's own path is covered by the resume logic).
+SETTINGS = AllocatorSettings(osqp_time_limit_s=1.0)
 
 
 def _one(bt: Batch, k: int) -> Batch:
@@ -50,7 +54,7 @@ def feasible_runs() -> list[tuple[AllocationProblem, np.ndarray, float, float, o
     runs = []
     for k in range(N_FEASIBLE):
         n = int(bt.mask[k].sum())
-        alloc = allocators.setdefault(n, OptimalAllocator(n))
+        alloc = allocators.setdefault(n, OptimalAllocator(n, SETTINGS))
         alloc.reset()  # every problem cold: the hardest case for the in-cycle iteration
         prob = problem_of(bt, k, demand[k])
         res = alloc.allocate(prob)
@@ -98,7 +102,7 @@ def test_infeasible_demands_deliver_the_maximum_traction() -> None:
     allocators: dict[int, OptimalAllocator] = {}
     for k in range(N_INFEASIBLE):
         n = int(bt.mask[k].sum())
-        alloc = allocators.setdefault(n, OptimalAllocator(n))
+        alloc = allocators.setdefault(n, OptimalAllocator(n, SETTINGS))
         alloc.reset()
         res = alloc.allocate(problem_of(bt, k, demand[k]))
         assert res.status is AllocationStatus.SATURATED, res.message

@@ -234,3 +234,19 @@ def test_reset_forgets_everything(data) -> None:
     again = [est.step(f, a) for f, a, _ in data[:100]]
     assert all(x.speed_mps == y.speed_mps and np.array_equal(x.slip, y.slip)
                for x, y in zip(first, again, strict=True))
+
+
+def test_standstill_stays_at_rest() -> None:
+    """Parked: zero wheel speeds, zero torque, gravity only on the IMU.  The speed stays at
+    zero, slips at zero, nothing is flagged."""
+    est = WheelStateEstimator(VEH, TER)
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        e = est.step(SensorFrame(
+            t_s=0.01 * (k + 1), wheel_speed_radps=rng.normal(0.0, 0.005, 4),
+            wheel_torque_nm=np.zeros(4), accel_mps2=np.array([rng.normal(0, 0.05), 0.0, 9.8]),
+            gyro_radps=np.zeros(3), ground_speed_mps=0.0 if k % 10 == 0 else None))
+        assert_finite(e)
+    assert abs(e.speed_mps) < 0.02 and abs(e.accel_mps2) < 0.1
+    assert np.all(np.abs(e.slip) < 0.02)
+    assert e.wheel_valid.all() and not e.warnings

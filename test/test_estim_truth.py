@@ -89,7 +89,7 @@ def test_radius_calibration_with_ground_speed(surfaces) -> None:
         e = est.step(frame, applied)
         errs.append(e.speed_mps - truth.speed_mps)
     k = est.radius_factor
-    print("radius factors", k, "true", true_k)
+    print("radius factors", k, "true", true_k, "speed RMS last 5 s", _rms(np.array(errs[-500:])))
     assert np.max(np.abs(k - true_k)) < 0.002
     assert _rms(np.array(errs[-500:])) < 0.05
     assert np.allclose(e.rolling_radius_m, veh.rolling_radius_m * k)

@@ -173,7 +173,7 @@ def test_missing_optional_topics_go_on_with_notes(tmp_path: Path) -> None:
     notes = " | ".join(run.report.notes)
     assert "/no/such/topic" in notes and "not in any bag" in notes
     assert "no imu topic" in notes and "no odom topic" in notes
-    assert run.report.demand_source == "motion"  # no demand topic: the recorded motion
+    assert run.report.demand_source == "torques"  # no demand topic: the measured torques
     assert run.report.cycles > 40
     assert_intact(run)
 
@@ -248,3 +248,14 @@ def test_ctrl_c_closes_the_output_bag(tmp_path: Path) -> None:
         assert r.message_count > 0
         assert {c.topic for c in r.connections} >= {"/wheel_states",
                                                      "/wheel_power/torque_commands"}
+
+
+def test_directory_without_metadata_is_read_through_its_file(tmp_path: Path) -> None:
+    bag = tmp_path / "no_meta"
+    shutil.copytree(MCAP, bag)
+    (bag / "metadata.yaml").unlink()
+    with BagReader([bag]) as r:
+        assert [i.kind for i in r.issues] == ["no_metadata"]
+        assert r.topics["/wheel_states"].count == 800
+    with BagReader([storage_file(MCAP)]) as r:  # a bare storage file works too
+        assert r.issues == [] and r.topics["/wheel_states"].count == 800

@@ -223,3 +223,18 @@ def test_cli_prints_the_table(tmp_path: Path) -> None:
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 1
     assert "exists already" in proc.stderr
+
+
+def test_same_traction_split_optimally_costs_less_than_the_recorded_driveline() -> None:
+    """``--demand torques`` on the split-μ stretch: the optimal split delivers the traction
+    the recorded standard driveline (LSD, ice under the left wheels) delivered, for less
+    source energy — the paper's point, on a simulated recording."""
+    opts = dataclasses.replace(BASE, bags=(str(MCAP),), start_s=2.2, duration_s=2.5,
+                               baselines=(), demand="torques")
+    rep = run_replay(opts).report
+    opt, rec = rep.totals["optimal"], rep.totals["recorded"]
+    assert rep.demand_source == "torques"
+    assert opt.traction_j == pytest.approx(rec.traction_j, rel=0.02)
+    assert opt.unmet_j < 0.01 * opt.traction_j
+    assert opt.source_per_traction < 0.99 * rec.source_per_traction
+    assert rep.saving_vs("recorded") > 0.01

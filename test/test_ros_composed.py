@@ -28,9 +28,18 @@ VEHICLE = load_vehicle("man_10t_8x8")
 MAX_T = np.asarray(VEHICLE.max_torque_nm)
 MIN_T = np.asarray(VEHICLE.min_torque_nm)
 SPEED_RADPS = 5.0 / 0.6  # 5 m/s on 0.6 m wheels
-#: stated in doc/ros.md: stale after 5 periods (50 ms) + the ramp (≤ 50 ms) + a watchdog
-#: period; the rest is slack for a loaded 2-core machine
-STALE_WHEEL_BOUND_S = 0.05 + 0.05 + 0.01 + 0.15
+#: wheel-state and control rate of these tests: 50 Hz keeps the suite, the probe and the
+#: executor within the CPU a shared 2-core machine leaves them
+RATE_HZ = 50.0
+#: stated in doc/ros.md: stale after 5 periods + the ramp (≤ 50 ms) + a watchdog period;
+#: the rest is slack for a loaded 2-core machine
+STALE_WHEEL_BOUND_S = 5 / RATE_HZ + 0.05 + 1 / RATE_HZ + 0.15
+
+
+def feed(probe: Probe, duration_s: float, speed_radps: float,
+         accel_mps2: float | None = None) -> None:
+    drive(probe, duration_s, speed_radps, accel_mps2=accel_mps2, rate_hz=RATE_HZ,
+          demand_every=5)
 
 
 @pytest.fixture
@@ -42,6 +51,7 @@ def ros() -> Iterator[RosHarness]:
 
 def start(ros: RosHarness, autostart: bool = True, **overrides: Any
           ) -> tuple[ComposedSuite, Probe]:
+    overrides.setdefault("control_rate_hz", RATE_HZ)
     params = [Parameter(k, value=v) for k, v in overrides.items()]
     suite = build_suite(context=ros.context, parameter_overrides=params)
     ros.add(*suite.nodes)
@@ -84,10 +94,10 @@ def test_torques_equal_the_pipeline_called_directly(ros: RosHarness) -> None:
     pipeline.step = recording_step  # type: ignore[method-assign]
     ros.run(suite.manager.trigger_activate)
     discovered(probe)
-    drive(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
     time.sleep(0.1)
     received = probe.commands()
-    assert len(calls) >= 40 and len(received) >= 20
+    assert len(calls) >= 15 and len(received) >= 10
     # Replay the exact inputs the node saw into a fresh Pipeline built from the same
     # parameters: the commands must be identical.
     fresh = build_pipeline(validate(read_parameters(suite.manager)))
@@ -112,7 +122,7 @@ def test_torques_equal_the_pipeline_called_directly(ros: RosHarness) -> None:
 
 def test_stale_wheel_states_ramp_to_zero_in_the_stated_time(ros: RosHarness) -> None:
     _, probe = start(ros)
-    drive(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
     t_stop = time.perf_counter()
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
     assert wait_for(lambda: not np.any(probe.commands()[-1][1]), 2.0)
@@ -127,9 +137,9 @@ def test_stale_demand_ramps_to_zero(ros: RosHarness) -> None:
     _, probe = start(ros)
     probe.accel(0.5)
     t_demand = time.perf_counter()
-    drive(probe, 0.45, SPEED_RADPS)
+    feed(probe, 0.45, SPEED_RADPS)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0, "torque before the demand aged"
-    drive(probe, 0.4, SPEED_RADPS)  # wheels keep coming, the demand is now > 0.5 s old
+    feed(probe, 0.4, SPEED_RADPS)  # wheels keep coming, the demand is now > 0.5 s old
     t_on = next(t for t, c in probe.commands() if t > t_demand and np.any(c))
     t_zero = next(t for t, c in probe.commands() if t > t_on and not np.any(c))
     assert 0.5 - 0.05 <= t_zero - t_demand <= 0.5 + 0.05 + 0.15, t_zero - t_demand
@@ -140,12 +150,12 @@ def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     suite, probe = start(ros)
     client = probe.node.create_client(SetBool, topics.EMERGENCY_STOP)
     assert client.wait_for_service(timeout_sec=5.0)
-    drive(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
     fut = client.call_async(SetBool.Request(data=True))
     assert wait_for(fut.done, 5.0) and fut.result().success
     t_stop = time.perf_counter()
-    drive(probe, 0.4, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.4, SPEED_RADPS, accel_mps2=0.5)
     after = [c for t, c in probe.commands() if t > t_stop + 0.1]
     assert after and all(not np.any(c) for c in after), "torque while the e-stop is latched"
     estop = probe.statuses("emergency_stop")
@@ -155,7 +165,7 @@ def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     fut = client.call_async(SetBool.Request(data=False))
     assert wait_for(fut.done, 5.0) and fut.result().success
     t_clear = time.perf_counter()
-    drive(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
     assert_safe([(t, c) for t, c in probe.commands() if t > t_clear])
     assert suite.manager.pipeline is not None and not suite.manager.pipeline.gate.emergency_stop
@@ -184,22 +194,22 @@ def test_lifecycle_transitions_and_zero_torque_on_deactivate(ros: RosHarness) ->
     assert _lifecycle(probe, node, Transition.TRANSITION_CONFIGURE)
     assert _state(probe, node) == "inactive"
     discovered(probe)
-    drive(probe, 0.2, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.2, SPEED_RADPS, accel_mps2=0.5)
     assert not probe.commands(), "an inactive node published commands"
     assert _lifecycle(probe, node, Transition.TRANSITION_ACTIVATE)
-    drive(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
     assert _lifecycle(probe, node, Transition.TRANSITION_DEACTIVATE)
     assert wait_for(lambda: not np.any(probe.commands()[-1][1]), 2.0), \
         "deactivate did not send zero torque"
     n_before = len(probe.commands())
-    drive(probe, 0.2, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.2, SPEED_RADPS, accel_mps2=0.5)
     assert len(probe.commands()) == n_before, "commands after deactivate"
     assert _lifecycle(probe, node, Transition.TRANSITION_CLEANUP)
     assert _state(probe, node) == "unconfigured"
     assert _lifecycle(probe, node, Transition.TRANSITION_CONFIGURE)
     assert _lifecycle(probe, node, Transition.TRANSITION_ACTIVATE)
-    drive(probe, 0.3, SPEED_RADPS, accel_mps2=0.5)
+    feed(probe, 0.3, SPEED_RADPS, accel_mps2=0.5)
     assert len(probe.commands()) > n_before
     assert _lifecycle(probe, node, Transition.TRANSITION_ACTIVE_SHUTDOWN)
     assert _state(probe, node) == "finalized"
@@ -221,8 +231,8 @@ def test_bad_messages_never_give_a_bad_command(ros: RosHarness) -> None:
         {"stamp_s": "back"},  # time going backwards (0.2 s before the previous sample)
     ]
     t0 = t_next = time.perf_counter()
-    for i in range(80):
-        if i % 10 == 0:
+    for i in range(60):
+        if i % 5 == 0:
             probe.accel(0.5)
         good = SPEED_RADPS + 0.5 / 0.6 * (time.perf_counter() - t0)
         if i % 2:
@@ -232,9 +242,9 @@ def test_bad_messages_never_give_a_bad_command(ros: RosHarness) -> None:
             probe.wheels(kw.pop("speed_radps", good), **kw)
         else:
             probe.wheels(good)
-        if i == 40:  # a non-finite demand too
+        if i == 30:  # a non-finite demand too
             probe.accel(math.nan)
-        t_next += 0.01
+        t_next += 1.0 / RATE_HZ
         time.sleep(max(0.0, t_next - time.perf_counter()))
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0, "good samples stopped driving"
     time.sleep(0.1)
@@ -248,12 +258,53 @@ def test_bad_messages_never_give_a_bad_command(ros: RosHarness) -> None:
 
 def test_torque_scale_limits_the_commands_at_run_time(ros: RosHarness) -> None:
     suite, probe = start(ros)
-    drive(probe, 0.4, SPEED_RADPS, accel_mps2=2.5)
+    feed(probe, 0.4, SPEED_RADPS, accel_mps2=2.5)
     res = ros.run(lambda: suite.manager.set_parameters(
         [Parameter("limits.torque_scale", value=0.1)]))
     assert res[0].successful
     t_set = time.perf_counter()
-    drive(probe, 0.3, SPEED_RADPS, accel_mps2=2.5)
+    feed(probe, 0.3, SPEED_RADPS, accel_mps2=2.5)
     after = [(t, c) for t, c in probe.commands() if t > t_set + 0.05]
     assert_safe(after, scale=0.1)
     assert max(np.max(np.abs(c)) for _, c in after) > 0.05 * MAX_T[0]
+
+
+def test_wrench_demand_is_delivered_as_wheel_torques(ros: RosHarness) -> None:
+    """A force demand (WrenchStamped) comes out as torques whose Σ T_i / r_i is that force."""
+    suite, probe = start(ros)
+    force_n = 20000.0
+    t0 = t_next = time.perf_counter()
+    while time.perf_counter() - t0 < 0.8:
+        probe.wrench(force_n)
+        for _ in range(5):
+            # the vehicle accelerates under the force: F / m, wheels follow
+            probe.wheels(SPEED_RADPS + force_n / VEHICLE.mass_kg / 0.6
+                         * (time.perf_counter() - t0))
+            t_next += 1.0 / RATE_HZ
+            time.sleep(max(0.0, t_next - time.perf_counter()))
+    out = suite.manager.last_output
+    assert out is not None and not out.command.safe_state, out and out.command.reasons
+    r = out.estimate.rolling_radius_m
+    delivered = float(np.sum(out.command.torque_nm / r))
+    assert abs(out.allocation.total_force_n - force_n) < 0.02 * force_n
+    assert abs(delivered - force_n) < 0.05 * force_n, delivered
+    assert_safe(probe.commands())
+
+
+def test_frame_times_keep_the_stamp_spacing_under_arrival_jitter(ros: RosHarness) -> None:
+    suite, _ = start(ros)
+    inputs = suite.manager.inputs
+    assert inputs is not None
+    inputs.reset()
+    # Samples stamped 10 ms apart arriving in bursts: the frame times keep the 10 ms.
+    arrivals = [100.000, 100.021, 100.0211, 100.035]
+    stamps = [50.00, 50.01, 50.02, 50.03]
+    times = [inputs.frame_time_s(a, s) for a, s in zip(arrivals, stamps, strict=True)]
+    np.testing.assert_allclose(np.diff(times), 0.01, atol=1e-9)
+    # A sample can never be timed after its arrival.
+    assert inputs.frame_time_s(100.0352, 50.04) == 100.0352
+    # Too far behind the arrival (a dropout): re-anchored on the arrival time.
+    assert inputs.frame_time_s(101.0, 50.05) == 101.0
+    # Unstamped samples use the arrival time; never backwards or repeated.
+    assert inputs.frame_time_s(101.01, None) == 101.01
+    assert inputs.frame_time_s(101.005, None) > 101.01

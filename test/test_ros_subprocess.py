@@ -21,6 +21,13 @@ from wheel_power_manager.ros.qos import status_qos
 
 VEHICLE = load_vehicle("man_10t_8x8")
 SPEED_RADPS = 5.0 / 0.6
+#: 50 Hz keeps three node processes and the probe within a shared 2-core machine
+RATE_HZ = 50.0
+RATE = (f"control_rate_hz:={RATE_HZ}",)
+
+
+def feed(probe: Probe, duration_s: float) -> None:
+    drive(probe, duration_s, SPEED_RADPS, accel_mps2=0.5, rate_hz=RATE_HZ, demand_every=5)
 
 
 @pytest.fixture
@@ -39,13 +46,13 @@ def _wait_for_suite(probe: Probe, n_command_publishers: int = 1) -> None:
 
 def test_composed_executable_drives_and_exits_cleanly_on_sigint(ros: RosHarness) -> None:
     probe = ros.probe(VEHICLE.joint_names)
-    procs = start(BringupSpec(mode="composed", overrides=("diagnostics_rate_hz:=20.0",)),
+    procs = start(BringupSpec(mode="composed", overrides=("diagnostics_rate_hz:=20.0", *RATE)),
                   env=ros_env())
     try:
         _wait_for_suite(probe)
-        drive(probe, 0.8, SPEED_RADPS, accel_mps2=0.5)
+        feed(probe, 0.8)
         cmds = probe.commands()
-        assert len(cmds) > 30
+        assert len(cmds) > 20
         assert all(np.all(np.isfinite(c)) for _, c in cmds)
         assert max(np.max(np.abs(c)) for _, c in cmds) > 100.0
         assert probe.statuses("wheel_power_manager: safety_gate"), "no /diagnostics"
@@ -58,20 +65,24 @@ def test_composed_executable_drives_and_exits_cleanly_on_sigint(ros: RosHarness)
 def test_split_nodes_over_dds_produce_commands(ros: RosHarness) -> None:
     probe = ros.probe(VEHICLE.joint_names)
     probe.subscribe(Float64MultiArray, topics.TRIP, status_qos())
-    procs = start(BringupSpec(mode="split"), env=ros_env())
+    procs = start(BringupSpec(mode="split", overrides=RATE), env=ros_env())
     try:
         # the allocator publishes commands; the estimator must hear the wheels too
         _wait_for_suite(probe)
         assert wait_for(lambda: probe.wheel_pub.get_subscription_count() >= 2, 20.0)
         assert wait_for(lambda: probe.node.count_publishers(topics.ESTIMATE) >= 1, 10.0)
         time.sleep(0.3)
-        drive(probe, 1.0, SPEED_RADPS, accel_mps2=0.5)
+        feed(probe, 1.0)
         cmds = probe.commands()
-        assert len(cmds) > 30
+        assert len(cmds) > 20
         assert all(np.all(np.isfinite(c)) for _, c in cmds)
         assert max(np.max(np.abs(c)) for _, c in cmds) > 100.0, [
             (st.name, st.message) for st in probe.statuses("")[-10:]]
         # The standalone power monitor integrates the allocator's efficiency topic.
+        for _ in range(8):  # discovery of the fourth process may lag on a loaded machine
+            if probe.rec.other[topics.TRIP]:
+                break
+            feed(probe, 0.5)
         trips = probe.rec.other[topics.TRIP]
         assert trips, "power_monitor published no trip"
         trip = labelled_vector_from_msg(trips[-1][1])
@@ -79,7 +90,7 @@ def test_split_nodes_over_dds_produce_commands(ros: RosHarness) -> None:
         # Estimator gone → no estimates → the allocator's watchdog ramps to zero.
         procs[0].send_signal(2)
         procs[0].wait(timeout=5.0)
-        drive(probe, 0.4, SPEED_RADPS, accel_mps2=0.5)
+        feed(probe, 0.5)
         assert not np.any(probe.commands()[-1][1]), "torque without an estimator"
     finally:
         codes = stop(procs)

@@ -39,7 +39,7 @@ def test_energy_balance_closed_loop_run_within_half_a_percent() -> None:
     """Closed loop with the product pipeline: source energy = ΔKE + ΔPE + every loss."""
     sc = load_scenario("paper_fig4")
     rec = run(sc, "optimal", duration_s=4.0)
-    res, rel = energy_residual(rec.final)
+    _res, rel = energy_residual(rec.final)
     assert rec.final.source_j > 1e5
     assert abs(rel) < 0.005
     # and the pieces are all there: slips, rolling, drag, driveline, kinetic energy

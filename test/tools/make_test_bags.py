@@ -38,6 +38,7 @@ sys.path.insert(0, str(REPO))
 
 from wheel_power_manager.config import load_surfaces, load_vehicle  # noqa: E402
 from wheel_power_manager.core import tire  # noqa: E402
+from wheel_power_manager.core.dynamics import required_traction  # noqa: E402
 from wheel_power_manager.core.loads import normal_loads_n  # noqa: E402
 from wheel_power_manager.core.vehicle import GRAVITY_MPS2, VehicleParams  # noqa: E402
 from wheel_power_manager.io.bag_writer import BagWriter  # noqa: E402
@@ -133,9 +134,7 @@ def sim_drive(vehicle: VehicleParams, duration_s: float, dt_s: float,
         from wheel_power_manager.sim.driveline import MechanicalConfig
         from wheel_power_manager.sim.driver import Driver
         from wheel_power_manager.sim.plant import PlantOptions
-        from wheel_power_manager.sim.runner import EngineController
         from wheel_power_manager.sim.scenario import DriverProfile
-        from wheel_power_manager.sim.sensors import SensorSettings
         from wheel_power_manager.sim.simulation import Simulation, make_path_terrain
         from wheel_power_manager.sim.terrain import TerrainSegment
     except ImportError:
@@ -152,18 +151,20 @@ def sim_drive(vehicle: VehicleParams, duration_s: float, dt_s: float,
                               TerrainSegment(ICE_TO_M, concrete)), n, seed=5,
                              duration_s=duration_s)
     sim = Simulation(vehicle, path, driveline=MechanicalConfig("open", "lsd"),
-                     plant_options=PlantOptions(initial_speed_mps=1.0),
-                     sensors=SensorSettings(imu_rate_hz=float(IMU_HZ),
-                                            ground_speed_rate_hz=float(ODOM_HZ)), seed=5)
+                     plant_options=PlantOptions(initial_speed_mps=1.0), seed=5)
     driver = Driver(DriverProfile(accel_limit_mps2=1.5, speed_profile=SIM_SPEED_PROFILE))
-    engine = EngineController(vehicle, concrete.rolling_resistance)
+    r_mean = float(np.mean(vehicle.rolling_radius_m[vehicle.driven]))
 
     def run() -> Iterator[State]:
-        for k in range(int(round(duration_s / dt_s))):
+        for k in range(round(duration_s / dt_s)):
             t = k * dt_s
             tr = sim.truth()
             demand, _ = driver.step(t, tr.speed_mps, tr.yaw_rate_radps)
-            sim.advance_engine(engine.step(tr.speed_mps, demand, tr.grade_rad), dt_s)
+            # The engine controller: inverse dynamics (eq. 20) on the true state.
+            need = required_traction(vehicle, tr.speed_mps, demand.accel_x_mps2,
+                                     tr.normal_load_n, concrete.rolling_resistance,
+                                     grade_rad=tr.grade_rad)
+            sim.advance_engine(need.total_force_n * r_mean, dt_s)
             tr = sim.truth()
             # The noise-free truth: the Messages add the sensor noise of the bag.
             yield State(t, tr.speed_mps, tr.accel_x_mps2, demand.accel_x_mps2,

@@ -33,7 +33,7 @@ def socketcan_problem(channel: str) -> str | None:
 def ip(*args: str) -> None:
     """Run ``ip`` (or ``tc`` when args[0] == 'tc'); raise with its stderr on failure."""
     cmd = list(args) if args[0] == "tc" else ["ip", *args]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=20, check=False)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)}: {r.stderr.strip()}")
 

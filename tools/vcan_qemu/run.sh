@@ -13,7 +13,7 @@
 # cache, default ~/.cache/wpm-vcan), WPM_VCAN_TIMEOUT (guest wall-clock limit, s, default
 # 900), WPM_VCAN_MEM (MiB, 2048), WPM_VCAN_SMP (2), WPM_VCAN_KERNEL_ABI (e.g. 6.1.0-50-amd64,
 # default: what `apt-cache depends linux-image-amd64` names), WPM_VCAN_KEEP=1 keeps the
-# results directory.
+# results directory, WPM_VCAN_DEBUG=1 lists the guest's processes every 20 s.
 set -euo pipefail
 
 HERE=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -140,6 +140,8 @@ write_job() {
         echo 'export PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin'
         echo 'export HOME=/tmp TMPDIR=/tmp PYTHONDONTWRITEBYTECODE=1 MPLBACKEND=Agg'
         echo 'export PYTHONPATH="$REPO" WPM_VCAN_REQUIRED=1'
+        # every plugin import costs seconds under TCG; the vcan suite needs none
+        echo 'export PYTEST_DISABLE_PLUGIN_AUTOLOAD=1'
         echo 'fail() { echo "wpm-vcan: $*"; echo 95 > "$OUT/rc"; exit 95; }'
         echo 'for i in vcan0 vcan1; do'
         echo '  ip link add dev "$i" type vcan || fail "ip link add $i failed"'
@@ -148,6 +150,10 @@ write_job() {
         echo 'ip -details link show vcan0'
         echo '[ -x "$PY" ] || fail "no python at $PY in the guest"'
         echo 'cd "$REPO" || fail "no checkout at $REPO in the guest"'
+        if [ "${WPM_VCAN_DEBUG:-0}" = 1 ]; then  # a process listing every 20 s
+            echo '(while sleep 20; do echo "wpm-vcan: t=$(cut -d" " -f1 /proc/uptime) load $(cat /proc/loadavg)";'
+            echo '  ps -eo pid,stat,etime,time,wchan:24,args | grep -v " \[" | cut -c1-150; done) &'
+        fi
         echo 'echo "wpm-vcan: pytest starts after $(cut -d" " -f1 /proc/uptime) s"'
         printf 'timeout -k 10 "$PYTEST_TIMEOUT" "$PY" -m pytest -c "$REPO/pytest.ini" '
         printf -- '--rootdir "$REPO" -o addopts="-p no:cacheprovider" -o faulthandler_timeout=120 -v -rs '

@@ -152,6 +152,7 @@ class OptimalAllocator:
         ev1 = ev0
         bounds = force_bounds(problem, s.peak_margin, _power_lin(f0, ev0))
         power_ok = self._within(f0, bounds)
+        have_good = False
         for iterations in range(1, s.max_relinearisations + 1):
             target = float(np.clip(problem.required_force_n, bounds.lower_n.sum(),
                                    bounds.upper_n.sum()))
@@ -181,14 +182,23 @@ class OptimalAllocator:
                 return fallback_result(problem, s, f"OSQP status '{res.status}'",
                                        solve_time_us=solve_us, iterations=iterations)
             f1 = (x[:n] - x[n:2 * n]) * f_ref
-            # An unfinished ADMM iterate (OSQP stopped early, or far outside its box) is
-            # projected and used as the next linearisation point; it never ends the loop.
+            # An unfinished ADMM iterate (OSQP stopped early, or far outside its box) is not
+            # a point to linearise at: solve again from the same model (OSQP resumes from its
+            # iterate).  Only on the last pass is it projected and used.
             unfinished = status in (7, 8)
             far = self._outside_bounds(f1, bounds, f_ref)
-            if unfinished or far is not None:
-                note = f"; QP {iterations} unfinished ({far or res.status}), continued"
             f1 = np.clip(f1, bounds.lower_n, bounds.upper_n)
             f1 = _repair_sum(f1, bounds, target, 1.0 / np.where(f1 >= 0.0, h_p, h_m))
+            if unfinished or far is not None:
+                note = f"; QP {iterations} unfinished ({far or res.status}), resumed"
+                if iterations < s.max_relinearisations:
+                    continue
+                if have_good:
+                    # Out of passes: keep the last finished point (its bounds and power
+                    # check are still the current ``bounds`` / ``power_ok``).
+                    f1, ev1 = f0, ev0
+                    note += "; kept the last finished point"
+                    break
             ev1 = model.evaluate(f1, model.guess(ev0, f0, f1))
             gap = self._gap_estimate(ev0, ev1, f0, f1, bounds, f_ref, h_p, h_m)
             loss1 = float((ev1.pos_value_w + ev1.neg_value_w).sum()) / f_ref
@@ -196,7 +206,8 @@ class OptimalAllocator:
             bounds_next = force_bounds(problem, s.peak_margin, _power_lin(f1, ev1))
             power_ok = self._within(f1, bounds_next)
             f0, ev0 = f1, ev1
-            done = not unfinished and far is None and power_ok
+            have_good = True
+            done = power_ok
             if done and gap <= s.relative_gap_tol * max(loss1, 1e-12) + 1e-15:
                 bounds = bounds_next
                 break
@@ -295,7 +306,7 @@ class OptimalAllocator:
         return None
 
     def _within(self, force: FloatArray, bounds: ForceBounds) -> bool:
-        tol = 1e-6 * (1.0 + np.abs(bounds.upper_n) + np.abs(bounds.lower_n))
+        tol = 1e-9 * (1.0 + np.abs(bounds.upper_n) + np.abs(bounds.lower_n))
         return bool(((force <= bounds.upper_n + tol) & (force >= bounds.lower_n - tol)).all())
 
     def _check_residuals(self, force: FloatArray, bounds: ForceBounds, target: float) -> str | None:

@@ -100,11 +100,19 @@ def _real_time_run(scenario: Any, duration: float, out: Path, storage: str
         "vehicle": scenario.vehicle.name,
         "terrain.wheels": [s.name for s in scenario.terrain.surfaces],
         "strategy": "optimal", "control_rate_hz": float(scenario.control_rate_hz),
-        "status_rate_hz": 20.0, "can.enabled": True, "can.interface": "virtual",
+        "status_rate_hz": 10.0, "can.enabled": True, "can.interface": "virtual",
         "can.channel": channel, "can.wheel_states_from_can": True,
     }
     suite = build_suite(context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in overrides.items()])
+    trips: dict[str, int] = {}
+
+    def count_trips(out: Any) -> None:
+        if out.command.safe_state:
+            for reason in out.command.reasons or ("safe state",):
+                trips[reason] = trips.get(reason, 0) + 1
+
+    suite.manager.observers.append(count_trips)
     bag_path = out / f"{scenario.name}_demo_bag_{time.strftime('%Y%m%d_%H%M%S')}"
     recorder = BagRecorder(bag_path, storage=storage, context=context)
     vehicle_node = rclpy.create_node("wpm_demo_vehicle", context=context)
@@ -138,6 +146,14 @@ def _real_time_run(scenario: Any, duration: float, out: Path, storage: str
         recorder.destroy_node()
         vehicle_node.destroy_node()
         try_shutdown(context=context)
+    cycles = suite.manager.control.cycles if suite.manager.control is not None else 0
+    if trips:
+        print("safety gate in safe state: " + ", ".join(
+            f"{reason} ({n} cycles)" for reason, n in sorted(trips.items())), flush=True)
+    st = plant.drives.stats
+    print(f"{cycles} control cycles for {plant.cycles_done} plant periods "
+          f"({plant.status.overruns} late); drives: {st.accepted} commands accepted, "
+          f"{st.rejected} rejected, {st.timeouts} command timeouts (zero torque)", flush=True)
     return plant.record("optimal (ROS suite over CAN)"), bag_path, recorder.counts
 
 

@@ -36,6 +36,7 @@ from .speed import IDX_ACCEL, IDX_GRADE, IDX_SPEED, ScalarMeasurement, SpeedFilt
 from .wheels import ContactGeometry, RadiusCalibration, WheelRateBank, slip_ratio
 
 _REACQUIRE_CYCLES = 5
+_ROLLING_FADE_MPS = 0.5
 _YAW_TIME_CONSTANT_S = 0.05
 _H_SPEED = (1.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -176,7 +177,7 @@ class WheelStateEstimator:
         all_known = all_true(known)
         force_circ, force_var = self._forces(torque, known, radius)
         loads = self._loads.loads_n
-        rr = self._rr_coef * loads
+        rr = self._rolling_resistance_n(loads, v_pred)
         fx = force_circ - rr  # the tyre's force: circumferential less rolling resistance
         slip_m, slip_m_var = self._friction.model_slip(
             fx, loads, force_var,
@@ -280,7 +281,7 @@ class WheelStateEstimator:
         x = self._speed.x
         loads = self._loads.loads_n
         vx = float(x[IDX_SPEED])
-        rr = self._rr_coef * loads
+        rr = self._rolling_resistance_n(loads, vx)
         total = (v.mass_kg * (float(x[IDX_ACCEL]) + float(x[IDX_GRADE]))
                  + float(rr.sum()) + self._drag_coef * vx * abs(vx))
         rest = total - float(f.sum())
@@ -295,6 +296,12 @@ class WheelStateEstimator:
         f = np.where(unknown, part + rr * ~share, f)
         var = np.where(unknown, (0.5 * part) ** 2 + 100.0, var)
         return np.asarray(f, dtype=float), np.asarray(var, dtype=float)
+
+    def _rolling_resistance_n(self, loads: FloatArray, speed_mps: float) -> FloatArray:
+        """f R_z per wheel, N, against the motion: it fades out at standstill, where a
+        stationary tyre resists nothing until pushed."""
+        return np.asarray(self._rr_coef * loads
+                          * min(max(speed_mps / _ROLLING_FADE_MPS, -1.0), 1.0), dtype=float)
 
     def _fuse_wheels(self, cand: BoolArray, v_eq: FloatArray, v_var: FloatArray,
                      v_pred: float, warnings: list[str]) -> ScalarMeasurement | None:

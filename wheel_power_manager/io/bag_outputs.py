@@ -10,7 +10,6 @@ No rclpy here: the rclpy messages the encoders build are converted to rosbags me
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import Any
 
 from msg_adapters.ros_outputs import (
@@ -66,15 +65,12 @@ class _Every:
         return True
 
 
-def _without_wall_clock(out: CycleOutput) -> CycleOutput:
-    """The cycle with its one wall-clock measurement (the QP solve time) zeroed, so that a
-    ``--fast`` replay gives the same bytes every run; the benchmark measures solve times."""
-    alloc = replace(out.allocation, solve_time_us=0.0)
-    diags = tuple(replace(d, values=tuple((k, "0.0") if k == "solve_time_us" else (k, v)
-                                          for k, v in d.values))
-                  if any(k == "solve_time_us" for k, _ in d.values) else d
-                  for d in out.diagnostics)
-    return replace(out, allocation=alloc, diagnostics=diags)
+def _zero_solve_times(values: Any) -> None:
+    """Zero the one wall-clock measurement (the QP solve time) in a message's key/values,
+    so a ``--fast`` replay gives the same bytes every run; the benchmark measures it."""
+    for kv in values:
+        if kv.key == "solve_time_us":
+            kv.value = "0.0"
 
 
 class OutputRecorder:
@@ -105,7 +101,7 @@ class OutputRecorder:
         self.writer.write(absolute(topic), t_ns, self._convert.convert(msg))
 
     def record(self, rec: CycleRecord) -> None:
-        out = _without_wall_clock(rec.primary) if self.deterministic else rec.primary
+        out = rec.primary
         t_ns = round(out.t_s * 1e9)
         torque = out.command.torque_nm
         self._put(topics.TORQUE_COMMANDS, t_ns, self.commands.array_msg(torque))
@@ -114,8 +110,10 @@ class OutputRecorder:
         if self._status.due(out.t_s):
             self._put(topics.ESTIMATE, t_ns, self.estimates.encode(out.estimate))
             self._put(topics.VELOCITY, t_ns, velocity_msg(out.estimate, self.frame_id))
-            self._put(topics.ALLOCATION_STATUS, t_ns,
-                      self.allocation.status_msg(out.allocation, self.strategy))
+            status = self.allocation.status_msg(out.allocation, self.strategy)
+            if self.deterministic:
+                _zero_solve_times(status.values)
+            self._put(topics.ALLOCATION_STATUS, t_ns, status)
             self._put(topics.ALLOCATION_WHEELS, t_ns, self.allocation.wheels_msg(out.allocation))
             self._put(topics.EFFICIENCY, t_ns, efficiency_msg(out.balance,
                                                               out.consumption_per_km))
@@ -141,4 +139,6 @@ class OutputRecorder:
         msg = diagnostic_array(items, out.t_s, self.vehicle.name)
         for st in msg.status:
             st.name = f"{self.node_name}: {st.name}"
+            if self.deterministic:
+                _zero_solve_times(st.values)
         self._put(topics.DIAGNOSTICS, t_ns, msg)

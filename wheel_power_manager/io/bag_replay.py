@@ -8,7 +8,7 @@ bag is closed with its index and metadata, and the report covers what was replay
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -19,7 +19,7 @@ from ..core.terrain import TerrainSpec
 from ..core.vehicle import VehicleParams
 from ..errors import BagError, ConfigError, InputError, WpmError
 from ..pipeline import PipelineSettings
-from ..replay.engine import ReplayEngine, ReplaySettings
+from ..replay.engine import CycleRecord, ReplayEngine, ReplaySettings
 from ..replay.progress import ProgressBar
 from ..replay.report import (
     CycleLog,
@@ -102,8 +102,10 @@ def load_context(opts: ReplayOptions) -> tuple[VehicleParams, TerrainSpec, Any]:
     return vehicle, terrain, can_map
 
 
-def run_replay(opts: ReplayOptions) -> ReplayRun:
-    """Replay ``opts.bags`` (merged in time order) once, or ``opts.loops`` times."""
+def run_replay(opts: ReplayOptions,
+               observer: Callable[[CycleRecord], None] | None = None) -> ReplayRun:
+    """Replay ``opts.bags`` (merged in time order) once, or ``opts.loops`` times;
+    ``observer`` sees every cycle (benchmarks, tools)."""
     vehicle, terrain, can_map = load_context(opts)
     name = opts.name or ", ".join(Path(b).name for b in opts.bags)
     out = Path(opts.out_dir) if opts.out_dir else None
@@ -138,7 +140,7 @@ def run_replay(opts: ReplayOptions) -> ReplayRun:
                                             "wpm.sources": ",".join(opts.bags)})
         try:
             return _replay(opts, reader, router, settings, vehicle, terrain, writer, log, name,
-                           out)
+                           out, observer)
         finally:
             log.close()
             if writer is not None:
@@ -147,7 +149,8 @@ def run_replay(opts: ReplayOptions) -> ReplayRun:
 
 def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
             settings: ReplaySettings, vehicle: VehicleParams, terrain: TerrainSpec,
-            writer: BagWriter | None, log: CycleLog, name: str, out: Path | None) -> ReplayRun:
+            writer: BagWriter | None, log: CycleLog, name: str, out: Path | None,
+            observer: Callable[[CycleRecord], None] | None) -> ReplayRun:
     recorder: OutputRecorder | None = None
     if writer is not None:
         writer.open()
@@ -161,10 +164,12 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
                                       status_rate_hz=opts.status_rate_hz,
                                       diagnostics_rate_hz=opts.diagnostics_rate_hz)
 
-    def on_cycle(rec: Any) -> None:
+    def on_cycle(rec: CycleRecord) -> None:
         log(rec)
         if recorder is not None:
             recorder.record(rec)
+        if observer is not None:
+            observer(rec)
 
     engine = ReplayEngine(vehicle, terrain, settings, on_cycle=on_cycle)
     start = reader.start_ns + round(opts.start_s * 1e9)

@@ -341,6 +341,11 @@ class CanBus:
                 continue
         return out
 
+    @property
+    def rx_queued(self) -> int:
+        """Data frames waiting in the receive queue."""
+        return self._rxq.qsize()
+
     def _on_rx(self, msg: can.Message) -> None:
         """Notifier thread: error frames → state; data frames → queue."""
         if msg.is_error_frame:

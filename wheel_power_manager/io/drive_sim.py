@@ -144,6 +144,11 @@ class DriveSimulator:
             lim = self.settings.max_torque_nm
             return np.where(ok, np.clip(self._cmd_nm, -lim, lim), 0.0)
 
+    def last_command_t_s(self) -> float:
+        """When the most recent valid command frame arrived (-inf before the first)."""
+        with self._lock:
+            return float(np.max(self._last_ok_t))
+
     def wheel_states(self, t_s: float) -> tuple[DriveState, ...]:
         with self._lock:
             self._update_timeouts(t_s)
@@ -256,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=10.0)
     p.add_argument("--inertia", type=float, default=2.0, help="kg m^2 per wheel")
     p.add_argument("--damping", type=float, default=0.1, help="N m s per wheel")
+    p.add_argument("--until-silent-s", type=float, default=None,
+                   help="exit this long after the last valid command (once one arrived)")
     a = p.parse_args(argv)
     codec = DrivelineCodec.from_yaml(a.map, None, fd=a.fd)
     codec = DrivelineCodec(codec.map, codec.wheel_names[: a.wheels], fd=a.fd)
@@ -267,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({"ready": True}), flush=True)
         t_prev = sim.now_s()
         while (t := sim.now_s()) < a.duration_s:
+            if a.until_silent_s is not None and sim.stats.accepted and \
+                    t - sim.last_command_t_s() > a.until_silent_s:
+                break
             dt = t - t_prev
             t_prev = t
             omega += dt * (sim.applied_torque_nm(t) - a.damping * omega) / a.inertia

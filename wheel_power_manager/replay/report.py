@@ -172,8 +172,8 @@ def write_summary_csv(r: ReplayReport, out_dir: Path) -> list[Path]:
                     f"consumption_{r.unit.replace('/', '_per_')}", "source_energy_j",
                     "wheel_input_j", "output_j", "slip_loss_j", "driveline_loss_j",
                     "running_gear_efficiency", "slip_efficiency", "driveline_efficiency",
-                    "source_per_traction", "unmet_traction_j", "cycles", "saturated_cycles", "fallback_cycles",
-                    "safe_state_cycles"])
+                    "source_per_traction", "unmet_traction_j", "cycles", "saturated_cycles",
+                    "fallback_cycles", "safe_state_cycles"])
         for k in _ordered(r):
             t = r.totals[k]
             w.writerow([k, int(k == r.strategy), f"{t.distance_km:.6f}", f"{t.duration_s:.3f}",
@@ -237,10 +237,10 @@ class CycleLog:
         self.names = list(vehicle.wheel_names)
         n = vehicle.n_wheels
         self._fh: IO[str] | None = None
-        self._csv: csv.DictWriter[str] | None = None
         self._cum_m = 0.0
         self._cum_j = np.zeros(len(self.strategies) + 1)
         self.t0: float | None = None
+        self._demand = math.nan
         # t, speed, demand accel, p_x, p_mu, distance, torque[n], slip[n], energy[k + 1]
         self.series = SeriesBuffer(6 + 2 * n + len(self.strategies) + 1)
         if csv_path is not None:
@@ -266,7 +266,11 @@ class CycleLog:
         for i, p in enumerate(engine):
             if math.isfinite(p):
                 self._cum_j[i] += rec.dt_s * (max(p, 0.0) if fuel else p)
-        demand = rec.demand.accel_x_mps2 if rec.demand is not None else math.nan
+        if rec.demand is not None:
+            # A demand holds until the next one (demands come at their own rate).
+            self._demand = (rec.demand.accel_x_mps2 if rec.demand.force_n is None
+                            else math.nan)
+        demand = self._demand
         row = np.concatenate([[rec.t_s - self.t0, est.speed_mps, demand, out.mobility.p_x,
                                out.mobility.p_mu, self._cum_m], out.command.torque_nm,
                               est.slip, self._cum_j])

@@ -1,10 +1,11 @@
 """``can_bridge``: torque commands out on CAN, drive status (wheel speeds, torques) in,
 through the driveline DBC and codec (lifecycle).
 
-Standalone it subscribes to ``wheel_power/torque_commands``; with
-``can.wheel_states_from_can`` it publishes ``wheel_states`` from the drives' status frames.  In the composed process the control node calls
-:meth:`CanBridgeNode.send_command` directly and gets wheel samples through
-``wheel_consumers`` (no DDS hop); ``wheel_states`` is still published for observers.
+Standalone it subscribes to ``wheel_power/torque_commands``.  In the composed process the
+control node calls :meth:`CanBridgeNode.send_command` directly and gets the wheel samples
+through ``wheel_consumers`` (no DDS hop).  With ``can.wheel_states_from_can`` the bridge
+also publishes ``wheel_states`` from the drives' status frames (for the split nodes and for
+observers); without it the topic belongs to whoever else publishes it.
 
 Safety: no valid command for ``can.command_timeout_s`` → zero torque, enable cleared.
 Deactivate, shutdown and destruction send zero on the bus directly.

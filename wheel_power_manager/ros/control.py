@@ -33,6 +33,8 @@ class LatencyProbe:
 
     enabled: bool = False
     samples_s: list[float] = field(default_factory=list)
+    #: Pipeline.step alone in the same cycles (the rest is the ROS layer)
+    step_s: list[float] = field(default_factory=list)
 
     def add(self, t0: float) -> None:
         if self.enabled:
@@ -95,7 +97,10 @@ class ControlLoop:
         self._last_step_s = t_s
         demand = self.inputs.take_demand()
         try:
+            t0 = time.perf_counter()
             out = self.pipeline.step(t_s, frame, demand)
+            if self.latency.enabled and self._t_in is not None:
+                self.latency.step_s.append(time.perf_counter() - t0)
         except Exception as exc:  # the loop must survive and go safe
             self._fault = f"pipeline step failed: {type(exc).__name__}: {exc}"
             self.log_error(self._fault)

@@ -4,7 +4,8 @@ A thread advances the :class:`~wheel_power_manager.sim.simulation.Simulation` on
 period at a time on the wall clock, with the torques the simulated drive ECUs
 (:class:`~wheel_power_manager.io.drive_sim.DriveSimulator`) apply — i.e. what the suite
 commanded over CAN.  The drives report the plant's wheel speeds back over CAN; the driver's
-demand, the IMU and a GNSS-like ground speed go out on ROS topics, as on a vehicle.  Every
+demand (50 Hz), the IMU (50 Hz) and a GNSS-like ground speed (10 Hz) go out on ROS topics,
+as on a vehicle.  Every
 period is recorded like the offline runner does, so the demo's run compares with the
 offline standard-driveline run.
 """
@@ -29,7 +30,7 @@ from ..core.efficiency import mobility_indices
 from ..core.types import SensorFrame
 from ..core.vehicle import GRAVITY_MPS2
 from ..io.can_bus import CanBus, CanBusConfig
-from ..io.drive_sim import DriveSimulator
+from ..io.drive_sim import DriveSimSettings, DriveSimulator
 from ..sim.driver import Driver
 from ..sim.runner import RunRecord
 from ..sim.scenario import Scenario
@@ -65,7 +66,9 @@ class DemoPlant:
         codec = DrivelineCodec.from_yaml(None, self.vehicle.wheel_names)
         self.bus = CanBus(CanBusConfig(interface="virtual", channel=channel),
                           tx_ids=codec.status_ids)
-        self.drives = DriveSimulator(codec, self.bus)
+        # A 2 ms loop instead of the default 1 ms: the drives answer within a fifth of a
+        # control period, and the GIL is left to the plant and the suite.
+        self.drives = DriveSimulator(codec, self.bus, DriveSimSettings(thread_period_s=0.002))
         self.driver = Driver(scenario.driver)
         self.period_s = 1.0 / scenario.control_rate_hz
         self.n_cycles = round(duration_s / self.period_s)
@@ -141,7 +144,7 @@ class DemoPlant:
 
     def _publish_sensors(self, frame: SensorFrame, k: int) -> None:
         stamp = time_msg(self._now_ns() * 1e-9)
-        if frame.accel_mps2 is not None and frame.gyro_radps is not None:
+        if frame.accel_mps2 is not None and frame.gyro_radps is not None and k % 2 == 0:
             imu = Imu()
             imu.header.stamp = stamp
             imu.header.frame_id = "base_link"
@@ -152,7 +155,7 @@ class DemoPlant:
             imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = (
                 float(g[0]), float(g[1]), float(g[2]))
             self._imu_pub.publish(imu)
-        if frame.ground_speed_mps is not None and k % 5 == 0:
+        if frame.ground_speed_mps is not None and k % 10 == 0:
             odom = Odometry()
             odom.header.stamp = stamp
             odom.header.frame_id = "odom"

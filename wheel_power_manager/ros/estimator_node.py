@@ -26,6 +26,7 @@ from ..errors import InputError, WpmError
 from ..estimation import WheelStateEstimator
 from . import topics
 from .inputs import SensorInputs
+from .manager_node import max_frame_lag_s
 from .outputs import DiagnosticsPublisher, EstimatePublishers
 from .params import SuiteParams, declare_parameters, read_parameters, validate
 from .qos import command_qos
@@ -56,7 +57,7 @@ class EstimatorNode(LifecycleNode):
         v = params.vehicle
         self.inputs = SensorInputs(self, v, on_wheels=self._on_wheels, now_s=self._now_s,
                                    ignore_unknown_joints=params.ignore_unknown_joints,
-                                   demand=False)
+                                   max_lag_s=max_frame_lag_s(params), demand=False)
         self._pubs = EstimatePublishers(self.create_lifecycle_publisher, v, params.frame_id)
         self._diag = DiagnosticsPublisher(self.create_lifecycle_publisher, self.get_name(),
                                           v.name, params.diagnostics_rate_hz)

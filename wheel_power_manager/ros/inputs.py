@@ -70,19 +70,24 @@ class SensorInputs:
 
     ``on_wheels(t_s, reading)`` runs for every accepted wheel-state sample (from the topic,
     or from CAN through :meth:`accept_wheels`).  ``aux_max_age_s`` bounds how old an IMU or
-    odometry sample may be to join a frame.
+    odometry sample may be to join a frame; ``max_lag_s`` how far a frame's (stamp-spaced)
+    time may trail its arrival.
     """
 
     def __init__(self, node: Node, vehicle: VehicleParams, *,
                  on_wheels: Callable[[float, WheelReading], None] | None,
                  now_s: Callable[[], float], ignore_unknown_joints: bool = False,
-                 aux_max_age_s: float = 0.1, wheel_topic: bool = True, imu: bool = True,
-                 odom: bool = True, demand: bool = True) -> None:
+                 aux_max_age_s: float = 0.1, max_lag_s: float = 0.025,
+                 wheel_topic: bool = True, imu: bool = True, odom: bool = True,
+                 demand: bool = True) -> None:
         self._node = node
         self._now_s = now_s
         self._on_wheels = on_wheels
         self.vehicle = vehicle
         self.aux_max_age_s = aux_max_age_s
+        self.max_lag_s = max_lag_s
+        self._frame_t_s: float | None = None
+        self._frame_stamp_s: float | None = None
         self.decoder = JointStateDecoder(vehicle.joint_names,
                                          ignore_unknown_joints=ignore_unknown_joints)
         self.order = MonotonicStamps()
@@ -111,6 +116,7 @@ class SensorInputs:
 
     def reset(self) -> None:
         self.order.reset()
+        self._frame_t_s = self._frame_stamp_s = None
         self.state = InputState(stats=self.state.stats)
 
     # -- bookkeeping -------------------------------------------------------------------------
@@ -163,13 +169,35 @@ class SensorInputs:
         if self._on_wheels is not None:
             self._on_wheels(t_s, reading)
 
+    def frame_time_s(self, t_s: float, stamp_s: float | None) -> float:
+        """The sample's time on the node clock.
+
+        Arrival times jitter with the executor's load (two samples handled 0.1 ms apart
+        would look like an absurd wheel acceleration to the estimator), so when the sender
+        stamps its samples the spacing of the stamps is kept — but never later than the
+        arrival — and the result is re-anchored on the arrival time when it falls more than
+        ``max_lag_s`` behind it (a clock mismatch, a dropout, a restarted sender).
+        """
+        last_t, last_stamp = self._frame_t_s, self._frame_stamp_s
+        t = t_s
+        if stamp_s is not None and last_stamp is not None and last_t is not None:
+            mapped = last_t + (stamp_s - last_stamp)
+            if mapped >= t_s - self.max_lag_s:
+                # never in the future: the mapping follows the least-delayed samples
+                t = min(mapped, t_s)
+        if last_t is not None and t <= last_t:
+            t = t_s if t_s > last_t else last_t + 1e-6
+        self._frame_t_s, self._frame_stamp_s = t, stamp_s
+        return t
+
     def frame(self, t_s: float, reading: WheelReading) -> SensorFrame:
-        """The SensorFrame at ``t_s``: this wheel sample plus IMU/odometry not older than
-        ``aux_max_age_s``."""
+        """The SensorFrame for a wheel sample that arrived at ``t_s``, timed by
+        :meth:`frame_time_s`, with IMU/odometry not older than ``aux_max_age_s``."""
         st = self.state
         imu_ok = t_s - st.imu_rx_t_s <= self.aux_max_age_s
         odom_ok = t_s - st.odom_rx_t_s <= self.aux_max_age_s
-        return SensorFrame(t_s=t_s, wheel_speed_radps=reading.speed_radps,
+        t_frame = self.frame_time_s(t_s, reading.stamp_s)
+        return SensorFrame(t_s=t_frame, wheel_speed_radps=reading.speed_radps,
                            wheel_torque_nm=reading.torque_nm,
                            accel_mps2=st.accel_mps2 if imu_ok else None,
                            gyro_radps=st.gyro_radps if imu_ok else None,

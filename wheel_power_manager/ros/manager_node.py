@@ -50,6 +50,12 @@ def build_pipeline(p: SuiteParams) -> Pipeline:
     return pipeline
 
 
+def max_frame_lag_s(p: SuiteParams) -> float:
+    """How far a frame's time may trail its arrival: half the wheel staleness window, so a
+    re-timed sample can never make fresh data look stale."""
+    return 0.5 * p.stale_wheel_periods / p.control_rate_hz
+
+
 def apply_limits(pipeline: Pipeline, limits: RuntimeLimits) -> None:
     v = pipeline.vehicle
     pipeline.gate.set_limits(np.asarray(v.min_torque_nm) * limits.torque_scale,
@@ -99,6 +105,7 @@ class WheelPowerManagerNode(LifecycleNode):
         self.inputs = SensorInputs(self, params.vehicle, on_wheels=self._on_wheels,
                                    now_s=self._now_s,
                                    ignore_unknown_joints=params.ignore_unknown_joints,
+                                   max_lag_s=max_frame_lag_s(params),
                                    wheel_topic=wheel_topic)
         pubs = CyclePublishers(self._create_pub, params.vehicle, strategy=params.strategy,
                                frame_id=params.frame_id, status_rate_hz=params.status_rate_hz,

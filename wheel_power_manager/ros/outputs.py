@@ -48,8 +48,10 @@ class RateGate:
     def due(self, t_s: float) -> bool:
         if t_s < self._next_s:
             return False
-        # Re-anchor on the current time so a pause does not trigger a burst.
-        self._next_s = max(self._next_s + self.period_s, t_s)
+        # Keep the cadence; after a pause (late by a period or more) re-anchor on now, so
+        # a pause does not trigger a burst.
+        late = t_s - self._next_s >= self.period_s
+        self._next_s = (t_s if late else self._next_s) + self.period_s
         return True
 
 

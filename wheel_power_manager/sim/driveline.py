@@ -46,6 +46,13 @@ LOCK_STIFFNESS_NMPRAD = 2.0e6
 LOCK_DAMPING_NMSPRAD = 1.0e4
 BIAS_DW_LO_RADPS = 0.25
 BIAS_DW_HI_RADPS = 0.5
+#: plant steps between refreshes of the mechatronic power-limit bounds
+LIMIT_EVERY = 5
+#: engine governor referred to wheel level: full torque up to GOVERNOR_RATIO × the no-slip
+#: wheel speed V/r (the engine's 2200 rpm cut-off over a ~1630 rpm operating point in the
+#: gear an automatic box picks for V), none at 1.1 × that; never below GOVERNOR_MIN_RADPS
+GOVERNOR_RATIO = 1.35
+GOVERNOR_MIN_RADPS = 3.0
 
 
 class DrivelineBooks:
@@ -99,6 +106,9 @@ class MechatronicDriveline:
         self.books = DrivelineBooks()
         self._alpha_dt = -1.0
         self._alpha = 0.0
+        self._limit_k = 0
+        self._lo = self._min
+        self._hi = self._max
 
     def set_command(self, torque_nm: FloatArray) -> None:
         """New torque set-points (N·m at the wheel); non-finite entries are taken as 0."""
@@ -107,14 +117,22 @@ class MechatronicDriveline:
             raise InputError(f"torque command has shape {t.shape}, expected "
                              f"{self.command_nm.shape}")
         self.command_nm = np.clip(np.where(np.isfinite(t), t, 0.0), self._min, self._max)
+        self._limit_k = 0  # new set-point: recompute the power bounds on the next step
 
     def torque(self, omega_radps: FloatArray, dt_s: float) -> FloatArray:
         if dt_s != self._alpha_dt:
             self._alpha = float(1.0 - np.exp(-dt_s / self.tau_s))
             self._alpha_dt = dt_s
+        # The power limit |T ω| ≤ P_max moves with ω, which changes little in a few ms:
+        # refresh the bounds every LIMIT_EVERY steps instead of every step.
+        if self._limit_k <= 0:
+            lim = self._pmax / np.maximum(np.abs(omega_radps), 1e-3)
+            self._lo = np.maximum(self._min, -lim)
+            self._hi = np.minimum(self._max, lim)
+            self._limit_k = LIMIT_EVERY
+        self._limit_k -= 1
         t = self.actual_nm + self._alpha * (self.command_nm - self.actual_nm)
-        lim = self._pmax / np.maximum(np.abs(omega_radps), 1e-3)
-        self.actual_nm = np.clip(t, np.maximum(self._min, -lim), np.minimum(self._max, lim))
+        self.actual_nm = np.minimum(np.maximum(t, self._lo), self._hi)
         return self.actual_nm
 
     def book(self, omega_mid_radps: FloatArray, dt_s: float) -> None:
@@ -151,15 +169,19 @@ def _bias(dw_abs: FloatArray, max_bias: float) -> FloatArray:
 class MechanicalDriveline:
     """Engine torque through the transfer case and differentials (see module docstring).
 
-    ``set_input_torque(T)`` takes the engine torque referred to wheel level (N·m, the sum of
-    the wheel torques an ideal open driveline would deliver), limited so the input power
-    stays within the sum of the wheels' power ratings.  The hot path is written out per
+    ``set_input_torque(T, V)`` takes the engine torque referred to wheel level (N·m, the sum
+    of the wheel torques an ideal open driveline would deliver), limited so the input power
+    stays within the sum of the wheels' power ratings and cut by the engine governor when
+    the carrier (engine) speed runs away from the vehicle speed ``V`` — a spinning wheel
+    behind an open differential takes the engine to its governed speed, not beyond.  The
+    shafts have no inertia of their own (a spinning wheel's spin-up is resisted by its own
+    inertia and the governor only).  The hot path is written out per
     unit kind over the arrays of driven axles (left wheels, right wheels).
     """
 
     def __init__(self, vehicle: VehicleParams, config: MechanicalConfig | None = None) -> None:
         self.vehicle = vehicle
-        self.config = cfg = config or MechanicalConfig()
+        self.config = config or MechanicalConfig()
         axles = np.flatnonzero([a.driven for a in vehicle.axles])
         self._na = na = int(axles.shape[0])
         self._il = 2 * axles
@@ -170,13 +192,19 @@ class MechanicalDriveline:
         self._axle_windup = np.zeros(na)   # per axle, rad relative to the axles' mean
         self._wheel_windup = np.zeros(na)  # per axle, left relative to the pair's mean
         self._all_driven = na == vehicle.n_axles
+        self._r_mean = float(np.mean(vehicle.rolling_radius_m[vehicle.driven]))
+        self._governor_radps = GOVERNOR_MIN_RADPS
+        self._demand_nm = 0.0
         self.input_nm = 0.0
         self.branch_nm = np.zeros(vehicle.n_wheels)
         self.actual_nm = np.zeros(vehicle.n_wheels)
         self.books = DrivelineBooks()
 
-    def set_input_torque(self, torque_nm: float) -> None:
+    def set_input_torque(self, torque_nm: float, vehicle_speed_mps: float = 0.0) -> None:
         self.input_nm = float(torque_nm) if np.isfinite(torque_nm) else 0.0
+        self._demand_nm = self.input_nm
+        v = abs(vehicle_speed_mps) if np.isfinite(vehicle_speed_mps) else 0.0
+        self._governor_radps = max(GOVERNOR_RATIO * v / self._r_mean, GOVERNOR_MIN_RADPS)
 
     def _axle_split(self, t_in: float, axle_w: FloatArray) -> FloatArray:
         kind, na = self.config.interaxle, self._na
@@ -221,7 +249,10 @@ class MechanicalDriveline:
         left, right = self._pairs(omega_radps)
         axle_w = (left + right) * 0.5
         mean_w = float(axle_w.sum()) / self._na
-        t_in = self.input_nm
+        t_in = self._demand_nm
+        over = (abs(mean_w) - self._governor_radps) / (0.1 * self._governor_radps)
+        if over > 0.0 and t_in * mean_w > 0.0:
+            t_in *= max(1.0 - over, 0.0)
         if abs(t_in * mean_w) > self._pmax:
             t_in = float(np.sign(t_in)) * self._pmax / abs(mean_w)
         self.input_nm = t_in

@@ -154,7 +154,7 @@ def efficiency_series(rec: RunRecord, vehicle: VehicleParams,
     """Windowed efficiencies from the cumulative energies (what the paper's Fig. 4 plots)."""
     t = rec.t_s
     dt = float(t[1] - t[0]) if t.shape[0] > 1 else 1.0
-    k = max(1, int(round(window_s / dt)))
+    k = max(1, round(window_s / dt))
 
     def diff(a: FloatArray) -> FloatArray:
         z = np.concatenate(([0.0], a))

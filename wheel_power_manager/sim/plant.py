@@ -59,8 +59,9 @@ class PlantOptions:
     ``radius_scale``: per-wheel factor on the nominal rolling radius (1.02 = 2 % larger tyre).
     ``preload_scale``: per-wheel factor on the static spring preload (uneven springs or
     ride-height: shifts load among wheels of a statically indeterminate vehicle).
-    ``radius_load_sensitivity_mpn``: rolling radius loss per N of load above the static
-    load (m/N; a radial truck tyre is ~1/3 of its deflection, e.g. 3e-7 m/N).
+    ``radius_load_sensitivity_mpn``: rolling radius loss per N of load above the mean
+    static wheel load (m/N; a radial truck tyre's rolling radius moves by about a third of
+    its deflection, e.g. 3e-7 m/N), so unequal axle loads give unequal radii.
     """
 
     radius_scale: FloatArray | None = None
@@ -126,6 +127,7 @@ class Plant:
         static = normal_loads_n(vehicle)
         pre = np.ones(n) if opt.preload_scale is None else np.asarray(opt.preload_scale, float)
         self.static_load_n = static
+        self._mean_static_n = float(np.mean(static))
         self.delta0 = static / self.k * pre
         self.steer_rad = np.zeros(n)
         self._cs = np.ones(n)
@@ -199,13 +201,15 @@ class Plant:
         q, qd = self.q, self.qd
         comp = self.delta0 + ts.road_z_m - (q[0] + q[1] * self.a + q[2] * self.b)
         rate = ts.road_slope * self.vx - (qd[0] + qd[1] * self.a + qd[2] * self.b)
-        return np.maximum(self.k * comp + self.c * rate, 0.0)
+        return np.asarray(np.maximum(self.k * comp + self.c * rate, 0.0), dtype=float)
 
     def _radius(self, rz: FloatArray) -> FloatArray:
         sens = self.options.radius_load_sensitivity_mpn
         if sens == 0.0:
             return self.r0
-        return np.asarray(self.r0 - sens * (rz - self.static_load_n), dtype=float)
+        # relative to the mean static load: the configured radius is the mean loaded radius,
+        # so a heavily loaded front wheel rolls on a smaller radius than a light rear one
+        return np.asarray(self.r0 - sens * (rz - self._mean_static_n), dtype=float)
 
     # ------------------------------------------------------------------ public
     def set_steer(self, steer_rad: FloatArray) -> None:
@@ -224,8 +228,8 @@ class Plant:
         ahead, _ = self.terrain.fields(self.s_m + self.a + horizon)
         road0 = self._kdelta0 + self.k * rows[:, 2] + self._c * rows[:, 3] * self.vx
         road1 = self._kdelta0 + self.k * ahead[:, 2] + self._c * ahead[:, 3] * self.vx
-        self._road0 = road0
         self._droad = (road1 - road0) * (1.0 / TERRAIN_EVERY)
+        self._road = road0 - self._droad  # the first step of the period adds it back
         self._mu = rows[:, 0].copy()
         self._froll = rows[:, 1].copy()
         bb, cc, ee = shape.T
@@ -236,6 +240,8 @@ class Plant:
         self._sin_g = math.sin(self._grade)
         self._weight_cos = self._weight * math.cos(self._grade)
         # tanh(u / 0.05) is 1 to 1e-4 above 0.25 m/s: skip it while every wheel is faster
+        self._forward = bool(self.vx - abs(self.r) * float(np.max(np.abs(self.b)))
+                             > 4.0 * V_EPS_MPS)
         self._roll_full = bool(self.vx > 0.5 and abs(self.r) * float(np.max(np.abs(self.b)))
                                < 0.1)
         self._slow_k = 0
@@ -249,11 +255,11 @@ class Plant:
             if dt != self._dt:
                 self._set_dt(dt)
             self._sample_slow(dt)
-        k_slow = self._slow_k
-        self._slow_k = k_slow + 1
+        self._slow_k += 1
         vx, vy, r = self.vx, self.vy, self.r
         om = self.omega
-        rz = np.maximum(self._road0 + self._droad * k_slow - self._qq @ self._kcg, 0.0)
+        self._road += self._droad
+        rz = np.maximum(self._road - self._qq @ self._kcg, 0.0)
         if self._sens == 0.0:
             rad, dt_rad, j_over_r = self.r0, self._dt_r0, self._j_over_r0
         else:
@@ -262,7 +268,12 @@ class Plant:
         uw = np.array((vx, vy, r)) @ self._wheel_m
         u = uw[:self.n]
         vt = om * rad
-        inv_den = 1.0 / np.maximum(np.maximum(np.abs(vt), np.abs(u)), V_EPS_MPS)
+        if self._forward:
+            # every contact point moves forward faster than v_eps and no wheel can turn
+            # backwards faster than that within one terrain period: max(|ωr|, |u|) = max(ωr, u)
+            inv_den = 1.0 / np.maximum(vt, u)
+        else:
+            inv_den = 1.0 / np.maximum(np.maximum(np.abs(vt), np.abs(u)), V_EPS_MPS)
         slip = (vt - u) * inv_den
         # Magic Formula (the core.tire formula, inlined so F and its slope share the work)
         d = self._mu * rz

@@ -111,7 +111,8 @@ def format_table(rows: list[Row], markdown: bool = False) -> str:
     for r in rows:
         vals = [r.variant, r.reference.driveline, f"{r.optimal.running_gear_efficiency:.4f}",
                 f"{r.reference.running_gear_efficiency:.4f}",
-                f"{r.optimal.slip_efficiency:.4f}", f"{r.reference.slip_efficiency:.4f}", f"{r.reference.driveline_efficiency:.4f}",
+                f"{r.optimal.slip_efficiency:.4f}", f"{r.reference.slip_efficiency:.4f}",
+                f"{r.reference.driveline_efficiency:.4f}",
                 f"{r.reference.circulating_kj:.1f}", f"{r.running_gear_gain_pct:+.2f}",
                 f"{r.overall_gain_pct:+.2f}", f"{r.consumption_saving_pct:+.2f}"]
         if markdown:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -28,6 +28,9 @@ from .driveline import MechanicalConfig
 from .driver import Driver
 from .scenario import Scenario
 from .simulation import EnergyLedger, Simulation
+
+if TYPE_CHECKING:
+    from ..pipeline import CycleOutput
 
 #: --driveline names: mechatronic strategies, and mechanical configurations
 MECHATRONIC_STRATEGIES: tuple[str, ...] = ("optimal", "equal_torque", "load_proportional")
@@ -64,7 +67,7 @@ class PipelineController:
                                  PipelineSettings(strategy=strategy,
                                                   control_rate_hz=control_rate_hz,
                                                   allocator=DETERMINISTIC_ALLOCATOR))
-        self.last = None
+        self.last: CycleOutput | None = None
 
     def step(self, t_s: float, frame: SensorFrame, demand: Demand) -> FloatArray:
         out = self.pipeline.step(t_s, frame, demand)
@@ -194,14 +197,14 @@ def run(scenario: Scenario, driveline: str = "optimal", *, duration_s: float | N
     v = scenario.vehicle
     driver = Driver(scenario.driver)
     period = 1.0 / scenario.control_rate_hz
-    n_cycles = int(round(dur / period))
+    n_cycles = round(dur / period)
     n = v.n_wheels
     rec = {k: np.zeros(n_cycles) for k in (
         "t", "v", "vt", "ad", "r", "s", "px", "pmu", "src", "win", "br", "int", "sl", "rl",
         "dr", "ke", "pe")}
     wheel = {k: np.zeros((n_cycles, n)) for k in ("T", "w", "slip", "fx", "rz", "mu")}
     frame = sim.sensors.measure(sim.truth())
-    every = max(1, int(round(1.0 / period)))
+    every = max(1, round(1.0 / period))
     for k in range(n_cycles):
         t = k * period
         tr = sim.truth()

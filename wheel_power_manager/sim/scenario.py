@@ -10,6 +10,7 @@ dotted key.  doc/simulator.md lists every key.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -127,7 +128,7 @@ class _R:
             out.append((check_number(pr[0], self.src, f"{self.k(name)}[{i}][0]"),
                         check_number(pr[1], self.src, f"{self.k(name)}[{i}][1]")))
         xs = [p[0] for p in out]
-        if any(b <= a for a, b in zip(xs, xs[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(xs)):
             raise ConfigError(self.src, self.k(name), "first values must increase")
         return tuple(out)
 

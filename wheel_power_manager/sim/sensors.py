@@ -116,7 +116,8 @@ class SensorModel:
         z_s = self._rng.standard_normal(n)
         nan = np.full(n, np.nan)
         if self._due("wheel", st.wheel_speed_rate_hz, t):
-            ws = seen.wheel_speed_radps + st.wheel_speed_bias_radps + st.wheel_speed_noise_radps * z_w
+            ws = (seen.wheel_speed_radps + st.wheel_speed_bias_radps
+                  + st.wheel_speed_noise_radps * z_w)
             wt = seen.wheel_torque_nm + st.wheel_torque_noise_nm * z_t
             defl = seen.suspension_deflection_m + st.suspension_noise_m * z_s
         else:

@@ -157,7 +157,7 @@ class Simulation:
         """Hold the engine torque (referred to wheel level, N·m) for ``dt_s``."""
         if self.mechanical is None:
             raise InputError("advance_engine() needs a mechanical driveline")
-        self.mechanical.set_input_torque(torque_nm)
+        self.mechanical.set_input_torque(torque_nm, self.plant.vx)
         return self._run(dt_s)
 
     # ------------------------------------------------------------------ truth

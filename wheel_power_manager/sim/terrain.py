@@ -14,9 +14,10 @@ path for each of the two wheel tracks (left, right):
 
 Both are sums of cosines at the grid's discrete frequencies, evaluated by inverse FFT, so
 the fields are periodic over the grid's ``length_m``: beyond it the terrain repeats
-seamlessly and an unbounded real-time run never runs out of road.  Surfaces may change along the path
-(``segments``); each segment is a full per-wheel surface assignment, and a wheel uses the
-segment under its own contact point, so axle 4 reaches gravel later than axle 1.
+seamlessly and an unbounded real-time run never runs out of road.  Surfaces may change
+along the path (``segments``); each segment is a full per-wheel surface assignment, and a
+wheel uses the segment under its own contact point, so axle 4 reaches gravel later than
+axle 1.
 """
 
 from __future__ import annotations
@@ -87,7 +88,8 @@ def iso8608_profile(n_points: int, spacing_m: float, roughness_class: str,
     gd0 = ISO8608_GD_N0_M3[roughness_class]
     n = np.fft.rfftfreq(n_points, spacing_m)
     band = (n >= _ISO_N_MIN) & (n <= _ISO_N_MAX)
-    psd = np.where(band, gd0 * (np.maximum(n, _ISO_N_MIN) / _ISO_N0) ** -2, 0.0)
+    psd = np.asarray(np.where(band, gd0 * (np.maximum(n, _ISO_N_MIN) / _ISO_N0) ** -2, 0.0),
+                     dtype=float)
     return _periodic_field(n_points, spacing_m, psd, rng)
 
 
@@ -101,7 +103,8 @@ def gauss_markov(n_points: int, spacing_m: float, std: float, correlation_length
         rng.uniform(0.0, 1.0, n_points // 2 + 1)  # keep the stream aligned
         return np.zeros(n_points)
     n = np.fft.rfftfreq(n_points, spacing_m)
-    psd = 4.0 * correlation_length_m / (1.0 + (2.0 * np.pi * n * correlation_length_m) ** 2)
+    psd = np.asarray(4.0 * correlation_length_m
+                     / (1.0 + (2.0 * np.pi * n * correlation_length_m) ** 2), dtype=float)
     x = _periodic_field(n_points, spacing_m, psd, rng)
     # The discrete, periodic spectrum misses a little of the continuous variance; rescale.
     dn = 1.0 / (n_points * spacing_m)

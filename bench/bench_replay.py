@@ -1,0 +1,128 @@
+#!/usr/bin/env python3
+"""Benchmark of ``wpm replay --fast`` on a 100 Hz 8x8 bag (generated into a temp dir).
+
+    .venv/bin/python bench/bench_replay.py                 # 60 s throughput + 1 h memory
+    .venv/bin/python bench/bench_replay.py --hours 0.1     # shorter memory run
+
+1. Throughput, on 60 s of bag: control cycles per second, ratio to real time (target ≥ 50×)
+   and the wall time per cycle (p50/p99/max: everything between two cycles — decoding the
+   inputs that arrived, the pipeline, recording the outputs), for the full replay and for
+   the pipeline alone (no output bag, no comparison strategy); and the process CPU time per
+   cycle, which is what the ratio would be on a core of its own (the machine is shared).
+2. Memory over an hour-long bag: RSS at the start, the middle and the end of the replay
+   (the report keeps sums and a bounded plot series; the output bag streams to disk).
+
+Figures are wall-clock on a shared machine: quote them with the load (printed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from wheel_power_manager.io.bag_replay import ReplayOptions, run_replay  # noqa: E402
+from wheel_power_manager.replay.engine import CycleRecord  # noqa: E402
+
+
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def make_bag(out: Path, name: str, duration_s: float) -> Path:
+    t = time.perf_counter()
+    subprocess.run([sys.executable, str(REPO / "test" / "tools" / "make_test_bags.py"),
+                    "--out", str(out), "--duration", str(duration_s), "--name", name],
+                   check=True, stdout=subprocess.DEVNULL)
+    size = sum(p.stat().st_size for p in (out / name).iterdir()) / 1e6
+    print(f"generated {name}: {duration_s:.0f} s of bag, {size:.0f} MB in "
+          f"{time.perf_counter() - t:.0f} s")
+    return out / name
+
+
+class CycleTimer:
+    """Wall time between consecutive cycles; RSS samples every ``every`` cycles."""
+
+    def __init__(self, every: int = 0) -> None:
+        self.last: float | None = None
+        self.dts: list[float] = []
+        self.every = every
+        self.n = 0
+        self.rss: list[tuple[int, float]] = []
+
+    def __call__(self, rec: CycleRecord) -> None:
+        now = time.perf_counter()
+        if self.last is not None:
+            self.dts.append(now - self.last)
+        self.last = now
+        self.n += 1
+        if self.every and self.n % self.every == 0:
+            self.rss.append((self.n, rss_mb()))
+
+
+def throughput(bag: Path, out: Path, label: str, **kw: object) -> None:
+    timer = CycleTimer()
+    opts = replace(ReplayOptions(bags=(str(bag),), plots=False, duration_s=60.0), **kw)
+    if opts.out_dir:
+        opts = replace(opts, out_dir=str(out / label))
+    t = time.perf_counter()
+    cpu = time.process_time()
+    run = run_replay(opts, observer=timer)
+    wall = time.perf_counter() - t
+    cpu = time.process_time() - cpu
+    us = np.array(timer.dts) * 1e6
+    cycles = run.report.cycles
+    print(f"{label:<34} {cycles / wall:6.0f} cycles/s {run.report.duration_s / wall:5.1f}x real "
+          f"time | per cycle p50 {np.percentile(us, 50):6.0f} us p99 "
+          f"{np.percentile(us, 99):7.0f} us max {us.max():8.0f} us | CPU {cpu / cycles * 1e6:5.0f}"
+          f" us/cycle = {run.report.duration_s / cpu:4.1f}x real time on a free core")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--hours", type=float, default=1.0, help="length of the memory run")
+    ap.add_argument("--skip-memory", action="store_true")
+    args = ap.parse_args(argv)
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} "
+          "(shared: figures are noisy)")
+    with tempfile.TemporaryDirectory(prefix="wpm_bench_") as tmp:
+        tmpd = Path(tmp)
+        bag = make_bag(tmpd, "bench_60s", 60.0)
+        throughput(bag, tmpd, "pipeline only (optimal)", baselines=())
+        throughput(bag, tmpd, "full: + output bag + equal_torque", out_dir="x",
+                   baselines=("equal_torque",))
+        throughput(bag, tmpd, "full: + output bag, no baseline", out_dir="x", baselines=())
+        if args.skip_memory:
+            return 0
+        long_s = args.hours * 3600.0
+        bag = make_bag(tmpd, "bench_long", long_s)
+        cycles = int(long_s * 100)
+        timer = CycleTimer(every=max(cycles // 20, 1))
+        start = rss_mb()
+        t = time.perf_counter()
+        run = run_replay(ReplayOptions(bags=(str(bag),), out_dir=str(tmpd / "long"),
+                                       baselines=(), plots=True), observer=timer)
+        wall = time.perf_counter() - t
+        mid = min(timer.rss, key=lambda x: abs(x[0] - cycles // 2))[1] if timer.rss else 0.0
+        print(f"memory over {long_s:.0f} s of bag ({run.report.cycles} cycles, {wall:.0f} s "
+              f"wall, {run.report.duration_s / wall:.1f}x real time): RSS start "
+              f"{start:.0f} MB, middle {mid:.0f} MB, end {rss_mb():.0f} MB")
+        print("RSS samples (cycle, MB): " + ", ".join(f"{n}:{m:.0f}" for n, m in timer.rss))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
