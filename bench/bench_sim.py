@@ -43,17 +43,19 @@ def main() -> None:
     sim = Simulation.from_scenario(sc)
     n = int(dur * sc.control_rate_hz)
     torque = np.full(8, 1500.0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         sim.advance(torque, 1.0 / sc.control_rate_hz)
-    wall = time.perf_counter() - t0
-    print(f"plant only (mechatronic):       {wall:6.2f} s wall, {wall / dur:.3f} × real time, "
-          f"{wall / (dur * sc.plant_rate_hz) * 1e6:.0f} µs per plant step")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"plant only (mechatronic):       {wall:6.2f} s wall ({cpu:5.2f} s CPU), "
+          f"{wall / dur:.3f} × real time, {cpu / (dur * sc.plant_rate_hz) * 1e6:.0f} µs CPU "
+          "per plant step")
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     run(sc, "standard", duration_s=dur)
-    wall = time.perf_counter() - t0
-    print(f"standard driveline closed loop: {wall:6.2f} s wall, {wall / dur:.3f} × real time")
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"standard driveline closed loop: {wall:6.2f} s wall ({cpu:5.2f} s CPU), "
+          f"{wall / dur:.3f} × real time")
 
     sim = Simulation.from_scenario(sc)
     ctrl = PipelineController(sc.vehicle, sc.terrain, "optimal", sc.control_rate_hz)
@@ -62,20 +64,23 @@ def main() -> None:
     t_pipe: list[float] = []
     t_plant: list[float] = []
     period = 1.0 / sc.control_rate_hz
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
+    c_pipe = 0.0
     for k in range(n):
         tr = sim.truth()
         demand, steer = driver.step(k * period, tr.speed_mps, tr.yaw_rate_radps)
         sim.set_steer(steer)
-        a = time.perf_counter()
+        a, ca = time.perf_counter(), time.process_time()
         cmd = ctrl.step(k * period, frame, Demand(t_s=k * period,
                                                   accel_x_mps2=demand.accel_x_mps2))
         b = time.perf_counter()
+        c_pipe += time.process_time() - ca
         frame = sim.advance(cmd, period)
         t_pipe.append(b - a)
         t_plant.append(time.perf_counter() - b)
-    wall = time.perf_counter() - t0
-    print(f"full pipeline closed loop:      {wall:6.2f} s wall, {wall / dur:.3f} × real time "
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    print(f"full pipeline closed loop:      {wall:6.2f} s wall ({cpu:5.2f} s CPU, of which "
+          f"pipeline {c_pipe:5.2f} s), {wall / dur:.3f} × real time "
           f"(target ≤ 10 s for 60 s: {'met' if wall <= 10.0 * dur / 60.0 else 'NOT met'})")
     print(f"  pipeline per cycle: {_pct(t_pipe)}  (sum {sum(t_pipe):.2f} s)")
     print(f"  plant per cycle (10 steps + sensors): {_pct(t_plant)}  (sum {sum(t_plant):.2f} s)")

@@ -118,7 +118,6 @@ class DecodedSignals:
     """
 
     t_s: float
-    message_name: str
     #: wheel angular speed, rad/s
     wheel_speed_radps: FloatArray
     #: wheel torque, N·m
@@ -126,6 +125,8 @@ class DecodedSignals:
     vehicle_speed_mps: float | None = None
     accel_x_mps2: float | None = None
     yaw_rate_radps: float | None = None
+    #: the DBC message the values came from
+    message_name: str = ""
 
 
 @dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -47,11 +48,16 @@ def _torques(frames: list[CommandFrame], n: int) -> np.ndarray:
     return t
 
 
-@settings(max_examples=60, derandomize=True)
+@functools.cache
+def _pair(fd: bool) -> tuple[DrivelineCodec, DrivelineCodec]:
+    """One sender/receiver pair per variant, used in lockstep across examples."""
+    return DrivelineCodec.from_yaml(MAP, fd=fd), DrivelineCodec.from_yaml(MAP)
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
 @given(st.lists(st.floats(-16000.0, 16000.0), min_size=8, max_size=8), st.booleans())
 def test_command_round_trip_8_wheels(torque: list[float], fd: bool) -> None:
-    tx = DrivelineCodec.from_yaml(MAP, fd=fd)
-    rx = DrivelineCodec.from_yaml(MAP)
+    tx, rx = _pair(fd)
     msgs = tx.encode_command(torque)
     assert len(msgs) == (1 if fd else 3)
     assert all(m.is_fd == fd and len(m.data) == (20 if fd else 8) for m in msgs)

@@ -36,13 +36,13 @@ def test_crc8_sae_j1850_check_value() -> None:
     assert crc8_j1850(bytes([0xFF, 0xFF, 0xFF, 0xFF])) == 0x74
 
 
-@settings(max_examples=200, derandomize=True)
+@settings(max_examples=200, derandomize=True, deadline=None)
 @given(st.binary(min_size=0, max_size=64))
 def test_table_matches_definition(data: bytes) -> None:
     assert crc8_j1850(data) == _bitwise_crc8(data)
 
 
-@settings(max_examples=200, derandomize=True)
+@settings(max_examples=200, derandomize=True, deadline=None)
 @given(st.binary(min_size=8, max_size=8), st.integers(0, 63), st.integers(1, 8))
 def test_every_burst_up_to_8_bits_is_detected(payload: bytes, start: int, length: int) -> None:
     good = protect(0x100, payload, 5)

@@ -131,3 +131,13 @@ def test_garbage_inputs_never_give_bad_torques(seq: list) -> None:  # type: igno
         c = out.command.torque_nm
         assert np.all(np.isfinite(c))
         assert np.all(c <= V.max_torque_nm) and np.all(c >= V.min_torque_nm)
+
+
+def test_cycles_before_the_first_sample_do_not_poison_the_estimator() -> None:
+    p = Pipeline(V, TERRAIN)
+    for k in range(10):  # the watchdog runs before any wheel state has arrived
+        out = p.step(k * DT, None, Demand(t_s=k * DT, accel_x_mps2=0.5))
+        assert np.all(out.command.torque_nm == 0.0) and out.command.safe_state
+    out = drive(p, 0.05, accel=0.5, t0=0.1)
+    assert out is not None and bool(np.all(out.estimate.wheel_valid))
+    assert out.estimate.speed_mps == pytest.approx(5.0, abs=0.1)

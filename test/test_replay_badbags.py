@@ -71,7 +71,8 @@ def test_truncated_mcap_is_read_up_to_the_cut(tmp_path: Path, two_chunk_mcap: Pa
     assert_intact(run)
 
 
-def test_truncated_sqlite3_gives_a_clear_error(tmp_path: Path) -> None:
+def test_truncated_sqlite3_gives_a_clear_error(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
     bag = tmp_path / "cut_db3"
     shutil.copytree(DB3, bag)
     f = storage_file(bag)
@@ -79,11 +80,11 @@ def test_truncated_sqlite3_gives_a_clear_error(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="damaged or truncated") as err:
         replay(tmp_path, [bag])
     assert str(bag) in str(err.value)
-    proc = subprocess.run([sys.executable, "-m", "wheel_power_manager.cli", "replay", str(bag),
-                           "--out", str(tmp_path / "cli")], cwd=REPO, capture_output=True,
-                          text=True, timeout=120)
-    assert proc.returncode == 1 and "cannot read bag" in proc.stderr
-    assert "Traceback" not in proc.stderr
+    from wheel_power_manager.cli import main
+
+    assert main(["replay", str(bag), "--out", str(tmp_path / "cli")]) == 1
+    err_text = capsys.readouterr().err
+    assert "cannot read bag" in err_text and "Traceback" not in err_text
 
 
 def test_corrupted_chunk_is_skipped_and_the_rest_replayed(tmp_path: Path,

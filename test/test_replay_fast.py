@@ -4,13 +4,11 @@ pipeline: the output bag, determinism, what-if strategies, options, batch and CL
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from replay_helpers import DB3, MCAP, REPO, TYPESTORE, decode_topic, read_all, topic_counts
+from replay_helpers import DB3, MCAP, TYPESTORE, decode_topic, read_all, topic_counts
 from rosbags.rosbag2 import Reader
 
 from wheel_power_manager.config import load_vehicle
@@ -210,19 +208,19 @@ def test_jobs_gives_one_merged_report(tmp_path: Path) -> None:
         assert r.out_bag is not None and (Path(r.out_bag) / "metadata.yaml").is_file()
 
 
-def test_cli_prints_the_table(tmp_path: Path) -> None:
+def test_cli_prints_the_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from wheel_power_manager.cli import main
+
     out = tmp_path / "cli"
-    cmd = [sys.executable, "-m", "wheel_power_manager.cli", "replay", str(DB3), "--fast",
-           "--start", "3", "--duration", "0.5", "--baseline", "none", "--no-plots",
-           "--out", str(out)]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert "optimal *" in proc.stdout and "g/km" in proc.stdout
+    argv = ["replay", str(DB3), "--fast", "--start", "3", "--duration", "0.5", "--baseline",
+            "none", "--no-plots", "--out", str(out)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "optimal *" in printed and "g/km" in printed and "recorded" in printed
     assert (out / "bag" / "metadata.yaml").is_file()
-    # a second run refuses to overwrite, with a clear message
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 1
-    assert "exists already" in proc.stderr
+    # a second run refuses to overwrite, with a clear message and no traceback
+    assert main(argv) == 1
+    assert "exists already" in capsys.readouterr().err
 
 
 def test_same_traction_split_optimally_costs_less_than_the_recorded_driveline() -> None:

@@ -33,6 +33,7 @@ from .core.vehicle import FloatArray, VehicleParams
 from .diagnostics import ERROR, OK, STALE, WARN, Diagnostic
 from .errors import InputError, WpmError
 from .estimation import EstimatorSettings, WheelStateEstimator
+from .estimation.fallback import prior_estimate
 from .safety import GateSettings, SafetyGate
 
 
@@ -92,6 +93,7 @@ class Pipeline:
         self._wheel_rx_t_s = -np.inf
         self._last_t_s: float | None = None
         self._estimate: Estimate | None = None
+        self._prior = prior_estimate(vehicle, terrain, ())
         self._wheel_speed: FloatArray | None = None
 
     @property
@@ -121,10 +123,10 @@ class Pipeline:
             self._take_frame(frame, diags)
         estimate = self._estimate
         if estimate is None:
-            estimate = self.estimator.step(SensorFrame(
-                t_s=t_s, wheel_speed_radps=np.full(self.vehicle.n_wheels, np.nan),
-                wheel_torque_nm=np.full(self.vehicle.n_wheels, np.nan)),
-                applied_torque_nm=self.gate.last_torque_nm)
+            # Nothing heard yet: the prior (standstill, static loads, no wheel valid).  The
+            # estimator is not stepped with an empty frame, which would make it start from
+            # nothing and then distrust the first real wheel speeds.
+            estimate = self._prior
         wheel_age_s = t_s - self._wheel_rx_t_s
         wheel_fresh = wheel_age_s <= self.settings.stale_wheel_periods * self.period_s
         demand_fresh = (t_s - self._demand_rx_t_s) <= self.settings.stale_demand_s

@@ -69,6 +69,23 @@ class SafetyGate:
         # Full scale for the rate limits: the larger of the two directions per wheel.
         self._full_scale = np.maximum(np.maximum(hi, -lo), 1e-9)
 
+    def set_rates(self, ramp_up_time_s: float, ramp_down_time_s: float) -> None:
+        """Change the rate limits at run time (validated like :class:`GateSettings`)."""
+        self.settings = GateSettings(ramp_up_time_s=ramp_up_time_s,
+                                     ramp_down_time_s=ramp_down_time_s,
+                                     max_dt_s=self.settings.max_dt_s)
+
+    def set_power_limit(self, max_power_w: FloatArray) -> None:
+        """Change the per-wheel power limit at run time (finite, > 0), W."""
+        p = np.asarray(max_power_w, dtype=float)
+        if p.shape != (self._n,) or not np.all(np.isfinite(p)) or np.any(p <= 0.0):
+            raise InputError(f"power limits need {self._n} finite values > 0")
+        self._max_power_w = p.copy()
+
+    @property
+    def max_power_w(self) -> FloatArray:
+        return self._max_power_w.copy()
+
     @property
     def min_torque_nm(self) -> FloatArray:
         return self._min.copy()

@@ -60,10 +60,8 @@ def apply_limits(pipeline: Pipeline, limits: RuntimeLimits) -> None:
     v = pipeline.vehicle
     pipeline.gate.set_limits(np.asarray(v.min_torque_nm) * limits.torque_scale,
                              np.asarray(v.max_torque_nm) * limits.torque_scale)
-    # GateSettings is frozen: a new one takes effect from the next cycle.
-    pipeline.gate.settings = GateSettings(ramp_up_time_s=limits.ramp_up_time_s,
-                                          ramp_down_time_s=limits.ramp_down_time_s,
-                                          max_dt_s=pipeline.gate.settings.max_dt_s)
+    # Validated by the gate; takes effect from the next cycle.
+    pipeline.gate.set_rates(limits.ramp_up_time_s, limits.ramp_down_time_s)
 
 
 class WheelPowerManagerNode(LifecycleNode):

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.efficiency import consumption_per_km
 from ..core.vehicle import FloatArray, VehicleParams
 from .runner import RunRecord
 from .simulation import EnergyLedger
@@ -76,16 +77,17 @@ def energy_residual(ledger: EnergyLedger) -> tuple[float, float]:
     return res, res / ledger.source_j if ledger.source_j > 0.0 else 0.0
 
 
-def consumption(vehicle: VehicleParams, source_j: float, distance_m: float) -> tuple[float, str]:
-    """Fuel g/km or electric Wh/km for ``source_j`` over ``distance_m`` (NaN if no travel)."""
-    if distance_m <= 1e-6:
-        return float("nan"), "g/km" if vehicle.energy.kind == "fuel" else "Wh/km"
-    km = distance_m / 1000.0
-    if vehicle.energy.kind == "fuel":
-        e = vehicle.energy
-        engine_j = max(source_j, 0.0) / e.transmission_efficiency
-        return e.specific_fuel_consumption_gpkwh * engine_j / _J_PER_KWH / km, "g/km"
-    return source_j / vehicle.energy.drive_efficiency / 3600.0 / km, "Wh/km"
+def consumption(vehicle: VehicleParams, source_j: float, distance_m: float,
+                duration_s: float = 1.0) -> tuple[float, str]:
+    """Fuel g/km or electric Wh/km for ``source_j`` over ``distance_m`` (NaN if no travel):
+    core.efficiency.consumption_per_km (eq. 1/8) at the run's mean source power and speed."""
+    unit = "g/km" if vehicle.energy.kind == "fuel" else "Wh/km"
+    if distance_m <= 1e-6 or duration_s <= 0.0:
+        return float("nan"), unit
+    e = vehicle.energy
+    eta = e.transmission_efficiency if e.kind == "fuel" else e.drive_efficiency
+    engine_w = source_j / eta / duration_s if source_j >= 0.0 else source_j * eta / duration_s
+    return consumption_per_km(engine_w, distance_m / duration_s, e), unit
 
 
 def _ratio(num: float, den: float) -> float:
@@ -104,7 +106,7 @@ def summarize(rec: RunRecord, vehicle: VehicleParams, start: int = 0) -> RunSumm
     e_out = e_in - e_sl - e_rl
     dist = span(rec.distance_m)
     dur = float(rec.t_s[-1] - (rec.t_s[start - 1] if start > 0 else 0.0))
-    cons, unit = consumption(vehicle, e_src, dist)
+    cons, unit = consumption(vehicle, e_src, dist, dur)
     return RunSummary(
         driveline=rec.driveline, duration_s=dur, distance_m=dist,
         mean_speed_mps=dist / dur if dur > 0 else float("nan"),
