@@ -12,6 +12,7 @@ from replay_helpers import DB3, MCAP, TYPESTORE, decode_topic, read_all, topic_c
 from rosbags.rosbag2 import Reader
 
 from wheel_power_manager.config import load_vehicle
+from wheel_power_manager.errors import ConfigError
 from wheel_power_manager.io.bag_batch import run_batch
 from wheel_power_manager.io.bag_outputs import OUTPUT_TOPICS
 from wheel_power_manager.io.bag_reader import BagReader
@@ -236,3 +237,44 @@ def test_same_traction_split_optimally_costs_less_than_the_recorded_driveline() 
     assert opt.unmet_j < 0.01 * opt.traction_j
     assert opt.source_per_traction < 0.99 * rec.source_per_traction
     assert rep.saving_vs("recorded") > 0.01
+
+
+def test_config_file_and_options(tmp_path: Path) -> None:
+    import argparse
+
+    from wheel_power_manager.cli.replay import add_arguments, build_options
+
+    cfg = tmp_path / "replay.yaml"
+    cfg.write_text("vehicle: man_10t_8x8\nterrain: {left: ice, right: concrete}\n"
+                   "strategy: locked\nbaselines: [load_proportional]\nduration: 2.5\n"
+                   "remap: {/odom: /gnss}\ninputs: {odom: /gnss}\n")
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    opts = build_options(p.parse_args([str(DB3), "--config", str(cfg), "--remap",
+                                       "/imu/data:=/imu", "--start", "1"]))
+    assert opts.strategy == "locked" and opts.baselines == ("load_proportional",)
+    assert opts.terrain == {"left": "ice", "right": "concrete"}
+    assert opts.duration_s == 2.5 and opts.start_s == 1.0
+    assert opts.remap == {"/odom": "/gnss", "/imu/data": "/imu"}
+    opts = build_options(p.parse_args([str(DB3), "--config", str(cfg), "--strategy", "optimal",
+                                       "--baseline", "none"]))
+    assert opts.strategy == "optimal" and opts.baselines == ()  # options override the file
+    cfg.write_text("stratgey: optimal\n")
+    with pytest.raises(ConfigError, match="stratgey"):
+        build_options(p.parse_args([str(DB3), "--config", str(cfg)]))
+    with pytest.raises(ConfigError, match="unknown strategy"):
+        build_options(p.parse_args([str(DB3), "--strategy", "fastest"]))
+
+
+def test_progress_bar_draws_on_its_stream() -> None:
+    import io
+
+    from wheel_power_manager.replay.progress import ProgressBar
+
+    buf = io.StringIO()
+    bar = ProgressBar(10.0, label="drive", stream=buf, width=10)
+    bar.update(5.0)
+    bar.close()
+    text = buf.getvalue()
+    assert "drive [#####.....]  50%" in text and "10.0 s bag" in text
+    assert text.endswith("\n")

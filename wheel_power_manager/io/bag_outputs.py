@@ -128,15 +128,17 @@ class OutputRecorder:
                                      b.driveline_loss_w, out.mobility.p_x, out.mobility.p_mu))
 
     def _diagnostics(self, out: CycleOutput, t_ns: int) -> None:
-        items = [*out.diagnostics, *self.trip.diagnostics()]
+        # The pipeline's statuses are checked for level changes every cycle; the trip
+        # summary (formatted, slower to build) goes out with them when a message is due.
         changed = False
-        for d in items:
+        for d in out.diagnostics:
             if self._levels.get(d.name) != int(d.level):
                 changed = True
                 self._levels[d.name] = int(d.level)
         if not (self._diag.due(out.t_s) or changed):
             return
-        msg = diagnostic_array(items, out.t_s, self.vehicle.name)
+        msg = diagnostic_array([*out.diagnostics, *self.trip.diagnostics()], out.t_s,
+                               self.vehicle.name)
         for st in msg.status:
             st.name = f"{self.node_name}: {st.name}"
             if self.deterministic:
