@@ -102,7 +102,9 @@ class OutputRecorder:
 
     def record(self, rec: CycleRecord) -> None:
         out = rec.primary
-        t_ns = round(out.t_s * 1e9)
+        # Bag clocks are epoch times: a float second has ~0.2 µs resolution there, so the
+        # stamp is rounded to the microsecond (exact) rather than carrying float noise.
+        t_ns = round(out.t_s * 1e6) * 1000
         torque = out.command.torque_nm
         self._put(topics.TORQUE_COMMANDS, t_ns, self.commands.array_msg(torque))
         self._put(topics.WHEEL_COMMANDS, t_ns, self.commands.joint_state_msg(torque, out.t_s))

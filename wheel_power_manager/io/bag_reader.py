@@ -141,25 +141,26 @@ class _Source:
 
     def _open_salvage(self, mcap: Path, cause: BaseException) -> None:
         meta = SalvageReport()
+        counts: dict[int, int] = {}
+        lo, hi = 2**63, -(2**63)
         try:
-            times = [t for t, _, _ in iter_salvaged(mcap, meta)]
-        except (SalvageError, OSError) as exc:
+            for t, cid, _ in iter_salvaged(mcap, meta):
+                counts[cid] = counts.get(cid, 0) + 1
+                lo, hi = min(lo, t), max(hi, t)
+        except (SalvageError, OSError, ValueError) as exc:
             raise BagError(f"{self.path}: cannot read bag: {_describe(cause)}; "
                            f"not recoverable: {exc}") from exc
-        if not times:
+        if not counts:
             raise BagError(f"{self.path}: cannot read bag: {_describe(cause)}; no message "
                            f"could be recovered")
         self.salvage_file = mcap
         self._salvage_meta = meta
-        self.start_ns, self.end_ns = min(times), max(times) + 1
-        counts: dict[int, int] = {}
-        for _, cid, _ in iter_salvaged(mcap, SalvageReport()):
-            counts[cid] = counts.get(cid, 0) + 1
+        self.start_ns, self.end_ns = lo, hi + 1
         self.connections = [self._salvaged_connection(cid, counts.get(cid, 0))
                             for cid in sorted(meta.channels)]
         what = "; ".join(meta.problems) or "no index"
         self.issue("truncated", f"rosbags cannot open it ({_describe(cause)}); recovered "
-                   f"{len(times)} messages by scanning the file ({what})")
+                   f"{sum(counts.values())} messages by scanning the file ({what})")
 
     def _salvaged_connection(self, cid: int, count: int) -> Connection:
         from rosbags.interfaces import ConnectionExtRosbag2, MessageDefinition
@@ -228,7 +229,7 @@ class _Source:
                 conn = by_topic.get((ch.topic, schema.name if schema else ""))
                 if conn is not None:
                     yield t_ns, conn, data
-        except (SalvageError, OSError) as exc:
+        except (SalvageError, OSError, ValueError) as exc:
             self.issue("read_error", f"cannot scan the file: {exc}")
             return
         if report.skipped_chunks and resume_after is None:

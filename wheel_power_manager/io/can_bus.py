@@ -27,6 +27,7 @@ import time
 import weakref
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import ClassVar
 
 import can
@@ -120,6 +121,7 @@ class CanBus:
         self._heartbeat: tuple[Callable[[], can.Message], float] | None = None
         self._next_hb_t = 0.0
         self._closed = False
+        self._ifindex: int | None = None
         self._bus, self._notifier = self._open_bus()  # raises CanError: nothing left open
         self._state = BusState.ACTIVE
         CanBus._open.add(self)
@@ -140,6 +142,9 @@ class CanBus:
 
     # ------------------------------------------------------------------ open / close
     def _open_bus(self) -> tuple[can.BusABC, can.Notifier]:
+        if self.config.interface == "socketcan":
+            link = _link_info(self.config.channel)
+            self._ifindex = None if link is None else link[0]
         bus = self._factory(self.config)
         try:
             notifier = can.Notifier(bus, [_Listener(self)], timeout=self.config.notifier_timeout_s)
@@ -380,7 +385,7 @@ class CanBus:
                 return
             reopen = self._state is BusState.DOWN and now >= self._next_reopen_t
         if reopen:
-            self._reopen(now)
+            self._recover_or_reopen(now)
         with self._lock:
             hb = self._heartbeat
             due = hb is not None and now >= self._next_hb_t
@@ -392,6 +397,25 @@ class CanBus:
             except CanError as exc:  # a broken heartbeat factory must not kill the thread
                 with self._lock:
                     self._c.last_error = f"heartbeat: {exc}"
+
+    def _recover_or_reopen(self, now: float) -> None:
+        """On socketcan, look at the link first: the same interface up again means the old
+        socket still works (a reopen would only drop the frames queued meanwhile); a link
+        still down means wait; a missing or re-created interface needs a new socket."""
+        if self.config.interface == "socketcan":
+            link = _link_info(self.config.channel)
+            if link is not None and link[0] == self._ifindex:
+                with self._lock:
+                    if link[1]:
+                        self._recovered()
+                    else:
+                        self._grow_backoff(now)
+                return
+        self._reopen(now)
+
+    def _grow_backoff(self, now: float) -> None:
+        self._backoff_s = min(max(self._backoff_s * 2.0, 1e-3), self.config.reopen_backoff_max_s)
+        self._next_reopen_t = now + self._backoff_s
 
     def _reopen(self, now: float) -> None:
         self._close_bus()
@@ -412,10 +436,19 @@ class CanBus:
                 bus.shutdown()
                 return
         with self._lock:
-            self._backoff_s = min(max(self._backoff_s * 2.0, 1e-3),
-                                  self.config.reopen_backoff_max_s)
-            self._next_reopen_t = now + self._backoff_s
+            self._grow_backoff(now)
 
     def _supervise(self) -> None:
         while not self._stop.wait(self.config.supervisor_period_s):
             self.service()
+
+
+def _link_info(channel: str) -> tuple[int, bool] | None:
+    """(ifindex, administratively up) of a network interface, None when it does not exist."""
+    base = Path("/sys/class/net") / channel
+    try:
+        ifindex = int((base / "ifindex").read_text())
+        flags = int((base / "flags").read_text(), 16)
+    except (OSError, ValueError):
+        return None
+    return ifindex, bool(flags & 0x1)

@@ -13,11 +13,13 @@ MCAP record layout (mcap.dev specification): ``opcode u8, length u64 LE, body``;
 
 from __future__ import annotations
 
+import mmap
 import struct
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
@@ -92,7 +94,7 @@ class _Walker:
     def __init__(self, report: SalvageReport) -> None:
         self.report = report
 
-    def records(self, buf: bytes, pos: int, end: int) -> Iterator[tuple[int, bytes, int]]:
+    def records(self, buf: Any, pos: int, end: int) -> Iterator[tuple[int, bytes, int]]:
         """(opcode, body, offset) until ``end`` or the first record that does not frame."""
         while pos < end:
             if pos + 9 > end:
@@ -142,11 +144,11 @@ class _Walker:
         return out
 
 
-def _summary_meta(buf: bytes, walker: _Walker) -> None:
+def _summary_meta(buf: Any, walker: _Walker) -> None:
     """Schemas and channels from the summary section, when the footer survived: a damaged
     first chunk (where writers put them) must not make every later message anonymous."""
     foot = len(buf) - len(_MAGIC) - 29
-    if foot < len(_MAGIC) or not buf.endswith(_MAGIC) or buf[foot] != _OP_FOOTER:
+    if foot < len(_MAGIC) or buf[len(buf) - len(_MAGIC):] != _MAGIC or buf[foot] != _OP_FOOTER:
         return
     try:
         (start,) = _U64.unpack_from(buf, foot + 9)
@@ -165,9 +167,15 @@ def iter_salvaged(path: str | Path, report: SalvageReport) -> Iterator[tuple[int
     ``report`` is updated as the walk goes (schemas and channels appear before the messages
     that use them).  Raises :class:`SalvageError` only when the file is not MCAP at all.
     """
-    buf = Path(path).read_bytes()
-    if not buf.startswith(_MAGIC):
-        raise SalvageError("not an MCAP file (bad magic)")
+    with Path(path).open("rb") as fh:
+        if fh.read(len(_MAGIC)) != _MAGIC:
+            raise SalvageError("not an MCAP file (bad magic)")
+        # mmap: a long recording is walked without being read into memory
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            yield from _walk(mm, report)
+
+
+def _walk(buf: Any, report: SalvageReport) -> Iterator[tuple[int, int, bytes]]:
     walker = _Walker(report)
     _summary_meta(buf, walker)
     pos = len(_MAGIC)

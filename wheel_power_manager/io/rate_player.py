@@ -46,6 +46,7 @@ class PlayResult:
     clock_messages: int
     skipped_topics: tuple[str, ...]
     bag_s: float
+    #: wall time of the playback (without the final drain of the suite's answers)
     wall_s: float
 
 
@@ -181,7 +182,7 @@ class RatePlayer:
         return PlayResult(dict(self.published), {k: v for k, v in recorded.items()
                                                  if k not in self.published},
                           self.clock_messages, tuple(self.skipped),
-                          (last_ns - start_ns) / 1e9, time.monotonic() - wall0)
+                          (last_ns - start_ns) / 1e9, drain_from - wall0)
 
     def close(self) -> None:
         if self.recorder is not None:
