@@ -3,6 +3,7 @@
 
     .venv/bin/python bench/bench_replay.py                 # 60 s throughput + 1 h memory
     .venv/bin/python bench/bench_replay.py --hours 0.1     # shorter memory run
+    .venv/bin/python bench/bench_replay.py --quick         # what `make bench` runs (~3 min)
 
 1. Throughput, on 60 s of bag: control cycles per second, ratio to real time (target ≥ 50×)
    and the wall time per cycle (p50/p99/max: everything between two cycles — decoding the
@@ -25,6 +26,7 @@ import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -73,9 +75,9 @@ class CycleTimer:
             self.rss.append((self.n, rss_mb()))
 
 
-def throughput(bag: Path, out: Path, label: str, **kw: object) -> None:
+def throughput(bag: Path, out: Path, label: str, duration_s: float, **kw: Any) -> None:
     timer = CycleTimer()
-    opts = replace(ReplayOptions(bags=(str(bag),), plots=False, duration_s=60.0), **kw)
+    opts = replace(ReplayOptions(bags=(str(bag),), plots=False, duration_s=duration_s), **kw)
     if opts.out_dir:
         opts = replace(opts, out_dir=str(out / label))
     t = time.perf_counter()
@@ -95,19 +97,24 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--hours", type=float, default=1.0, help="length of the memory run")
     ap.add_argument("--skip-memory", action="store_true")
+    ap.add_argument("--quick", action="store_true",
+                    help="20 s of bag for the throughput, 2 min for the memory run")
     args = ap.parse_args(argv)
+    seg_s = 20.0 if args.quick else 60.0
+    hours = min(args.hours, 2.0 / 60.0) if args.quick else args.hours
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} "
           "(shared: figures are noisy)")
     with tempfile.TemporaryDirectory(prefix="wpm_bench_") as tmp:
         tmpd = Path(tmp)
-        bag = make_bag(tmpd, "bench_60s", 60.0)
-        throughput(bag, tmpd, "pipeline only (optimal)", baselines=())
-        throughput(bag, tmpd, "full: + output bag + equal_torque", out_dir="x",
+        bag = make_bag(tmpd, "bench_segment", seg_s)
+        throughput(bag, tmpd, "pipeline only (optimal)", seg_s, baselines=())
+        throughput(bag, tmpd, "full: + output bag + equal_torque", seg_s, out_dir="x",
                    baselines=("equal_torque",))
-        throughput(bag, tmpd, "full: + output bag, no baseline", out_dir="x", baselines=())
+        throughput(bag, tmpd, "full: + output bag, no baseline", seg_s, out_dir="y",
+                   baselines=())
         if args.skip_memory:
             return 0
-        long_s = args.hours * 3600.0
+        long_s = hours * 3600.0
         bag = make_bag(tmpd, "bench_long", long_s)
         cycles = int(long_s * 100)
         timer = CycleTimer(every=max(cycles // 20, 1))

@@ -29,7 +29,7 @@ def frame(t: float, speed: float, slip: float = 0.01, accel: float = 0.0) -> Sen
 def drive(p: Pipeline, seconds: float, accel: float, speed: float = 5.0, t0: float = 0.0):  # type: ignore[no-untyped-def]
     """A consistent world: the vehicle really accelerates as demanded (level road)."""
     out = None
-    for k in range(int(round(seconds / DT))):
+    for k in range(round(seconds / DT)):
         t = t0 + k * DT
         out = p.step(t, frame(t, speed + accel * (t - t0), accel=accel),
                      Demand(t_s=t, accel_x_mps2=accel))

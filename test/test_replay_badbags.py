@@ -260,3 +260,29 @@ def test_directory_without_metadata_is_read_through_its_file(tmp_path: Path) -> 
         assert r.topics["/wheel_states"].count == 800
     with BagReader([storage_file(MCAP)]) as r:  # a bare storage file works too
         assert r.issues == [] and r.topics["/wheel_states"].count == 800
+
+
+def test_killed_replay_leaves_a_readable_output(tmp_path: Path) -> None:
+    """SIGKILL (no finally runs): the MCAP output keeps every finished 1 MiB chunk, and the
+    replay's own reader recovers them from the file without a footer."""
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "wheel_power_manager.cli", "replay",
+                             str(DB3), str(MCAP), "--baseline", "none", "--no-plots",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    mcap = out / "bag" / "bag.mcap"
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None:
+            if mcap.exists() and mcap.stat().st_size > 1_200_000:  # a chunk is on disk
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, "the replay finished before it could be killed"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    with BagReader([out / "bag"]) as r:
+        kinds = [i.kind for i in r.issues]
+        assert kinds == ["no_metadata", "truncated"]
+        assert r.topics["/wheel_power/torque_commands"].count > 50
+        assert r.topics["/wheel_states"].count > 50

@@ -278,3 +278,17 @@ def test_progress_bar_draws_on_its_stream() -> None:
     text = buf.getvalue()
     assert "drive [#####.....]  50%" in text and "10.0 s bag" in text
     assert text.endswith("\n")
+
+
+def test_cli_jobs_prints_the_merged_table(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    from wheel_power_manager.cli import main
+
+    out = tmp_path / "batch"
+    assert main(["replay", str(DB3), str(MCAP), "--jobs", "1", "--start", "2", "--duration",
+                 "0.3", "--baseline", "none", "--no-plots", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "replay of 2 bags (drive_8x8_db3, drive_8x8_mcap)" in printed
+    assert (out / "summary.csv").is_file()
+    assert (out / "drive_8x8_db3" / "bag" / "metadata.yaml").is_file()
+    assert (out / "drive_8x8_mcap" / "report" / "summary.csv").is_file()

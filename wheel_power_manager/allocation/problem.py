@@ -217,28 +217,46 @@ def force_bounds(problem: AllocationProblem, peak_margin: float,
     faster than the torque may fall), the physical limit wins: the wheel goes to the nearest
     physically allowed force.
     """
-    r = problem.rolling_radius_m
-    peak = problem.friction * problem.normal_load_n * (1.0 - peak_margin)
-    v = problem.speed_mps
-    hi = np.minimum(peak, problem.max_torque_nm / r)
-    lo = np.maximum(-peak, problem.min_torque_nm / r)
-    if v > _SPEED_EPS_MPS:
-        p_over_v = problem.max_power_w / v
-        if power is None:
-            hi = np.minimum(hi, p_over_v)
-            lo = np.maximum(lo, -p_over_v)
-        else:
-            hi = np.minimum(hi, power.a_pos + (p_over_v - power.g_pos) / power.dg_pos)
-            lo = np.maximum(lo, -(power.a_neg + (p_over_v - power.g_neg) / power.dg_neg))
-    hi = np.maximum(hi, 0.0)
-    lo = np.minimum(lo, 0.0)
-    if problem.previous_torque_nm is not None and problem.max_torque_step_nm is not None:
-        rate_lo = (problem.previous_torque_nm - problem.max_torque_step_nm) / r
-        rate_hi = (problem.previous_torque_nm + problem.max_torque_step_nm) / r
-        # Clipping the window onto [lo, hi] gives the intersection when they meet and the
-        # nearest physical limit (a point) when they do not.
-        lo, hi = np.clip(rate_lo, lo, hi), np.clip(rate_hi, lo, hi)
-    return ForceBounds(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
+    return BoundParts(problem, peak_margin).bounds(power)
+
+
+class BoundParts:
+    """The parts of :func:`force_bounds` that do not depend on the power linearisation,
+    computed once per problem: the allocator re-linearises the power limit several times a
+    cycle on the same problem."""
+
+    def __init__(self, problem: AllocationProblem, peak_margin: float) -> None:
+        r = problem.rolling_radius_m
+        peak = problem.friction * problem.normal_load_n * (1.0 - peak_margin)
+        v = problem.speed_mps
+        self.hi = np.minimum(peak, problem.max_torque_nm / r)
+        self.lo = np.maximum(-peak, problem.min_torque_nm / r)
+        self.p_over_v = problem.max_power_w / v if v > _SPEED_EPS_MPS else None
+        self.rate: tuple[FloatArray, FloatArray] | None = None
+        if problem.previous_torque_nm is not None and problem.max_torque_step_nm is not None:
+            self.rate = ((problem.previous_torque_nm - problem.max_torque_step_nm) / r,
+                         (problem.previous_torque_nm + problem.max_torque_step_nm) / r)
+
+    def bounds(self, power: PowerLinearisation | None = None) -> ForceBounds:
+        """:func:`force_bounds` with the power limit linearised at ``power``."""
+        hi, lo = self.hi, self.lo
+        p_over_v = self.p_over_v
+        if p_over_v is not None:
+            if power is None:
+                hi = np.minimum(hi, p_over_v)
+                lo = np.maximum(lo, -p_over_v)
+            else:
+                hi = np.minimum(hi, power.a_pos + (p_over_v - power.g_pos) / power.dg_pos)
+                lo = np.maximum(lo, -(power.a_neg + (p_over_v - power.g_neg) / power.dg_neg))
+        hi = np.maximum(hi, 0.0)
+        lo = np.minimum(lo, 0.0)
+        if self.rate is not None:
+            rate_lo, rate_hi = self.rate
+            # Clipping the window onto [lo, hi] gives the intersection when they meet and
+            # the nearest physical limit (a point) when they do not.
+            lo, hi = (np.minimum(np.maximum(rate_lo, lo), hi),
+                      np.minimum(np.maximum(rate_hi, lo), hi))
+        return ForceBounds(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float))
 
 
 def power_safe_forces(problem: AllocationProblem, force_n: FloatArray,
@@ -250,4 +268,4 @@ def power_safe_forces(problem: AllocationProblem, force_n: FloatArray,
         return force_n
     v_t = v / (1.0 - slip)
     cap = problem.max_power_w / v_t
-    return np.asarray(np.clip(force_n, -cap, cap), dtype=float)
+    return np.asarray(np.minimum(np.maximum(force_n, -cap), cap), dtype=float)

@@ -39,11 +39,11 @@ from ..errors import InputError
 from .osqp_workspace import INFINITY as _INF
 from .osqp_workspace import OsqpWorkspace
 from .problem import (
+    BoundParts,
     ForceBounds,
     PowerLinearisation,
     check_structure,
     find_bad_numbers,
-    force_bounds,
     power_safe_forces,
     tyres_of,
 )
@@ -71,6 +71,9 @@ class OptimalAllocator:
         self._m = 3 * n + 4
         self._y_cached: FloatArray | None = None
         self._last_force: FloatArray | None = None
+        # The last cycle's final point and its model: the tyre-inverse Newton of the next
+        # cycle starts from that slip instead of cold.
+        self._warm: tuple[FloatArray, BranchModel] | None = None
         # P: diagonal, upper triangular CSC.
         self._P = sp.csc_matrix((np.ones(nv), np.arange(nv), np.arange(nv + 1)), shape=(nv, nv))
         # A: column by column, rows sorted inside each column (see the table above).
@@ -107,6 +110,7 @@ class OptimalAllocator:
     def reset(self) -> None:
         """Forget the previous operating point (the OSQP iterate is overwritten next solve)."""
         self._last_force = None
+        self._warm = None
 
     # ------------------------------------------------------------------ public entry
     def allocate(self, problem: AllocationProblem) -> AllocationResult:
@@ -116,6 +120,7 @@ class OptimalAllocator:
         bad = find_bad_numbers(problem)
         if bad is not None:
             self._last_force = None
+            self._warm = None
             return fallback_result(problem, self._s, "invalid input")
         try:
             result = self._solve(problem)
@@ -123,6 +128,7 @@ class OptimalAllocator:
             result = fallback_result(problem, self._s, f"numerical error: {exc}")
         if result.status is AllocationStatus.FALLBACK:
             self._last_force = None
+            self._warm = None
         else:
             self._last_force = result.force_n.copy()
         return result
@@ -143,19 +149,21 @@ class OptimalAllocator:
 
         f0 = self._start_point(problem, peak)
         model = CycleLossModel(tyres, eta_p, eta_n)
-        ev0 = model.evaluate(f0)
+        warm = self._warm if self._last_force is not None else None
+        self._warm = None
+        ev0 = model.evaluate(f0, None if warm is None else model.guess(warm[1], warm[0], f0))
         solve_us = 0.0
         iterations = 0
         osqp_iters = 0
         note = ""
         f1 = f0
         ev1 = ev0
-        bounds = force_bounds(problem, s.peak_margin, _power_lin(f0, ev0))
+        parts = BoundParts(problem, s.peak_margin)
+        bounds = parts.bounds(_power_lin(f0, ev0))
         power_ok = self._within(f0, bounds)
         have_good = False
         for iterations in range(1, s.max_relinearisations + 1):
-            target = float(np.clip(problem.required_force_n, bounds.lower_n.sum(),
-                                   bounds.upper_n.sum()))
+            target = _clip_float(problem.required_force_n, bounds)
             h_p, h_m = self._curvatures(ev0, f_ref)
             p0 = np.maximum(f0, 0.0) / f_ref
             m0 = np.maximum(-f0, 0.0) / f_ref
@@ -187,7 +195,7 @@ class OptimalAllocator:
             # iterate).  Only on the last pass is it projected and used.
             unfinished = status in (7, 8)
             far = self._outside_bounds(f1, bounds, f_ref)
-            f1 = np.clip(f1, bounds.lower_n, bounds.upper_n)
+            f1 = np.minimum(np.maximum(f1, bounds.lower_n), bounds.upper_n)
             f1 = _repair_sum(f1, bounds, target, 1.0 / np.where(f1 >= 0.0, h_p, h_m))
             if unfinished or far is not None:
                 note = f"; QP {iterations} unfinished ({far or res.status}), resumed"
@@ -203,7 +211,7 @@ class OptimalAllocator:
             gap = self._gap_estimate(ev0, ev1, f0, f1, bounds, f_ref, h_p, h_m)
             loss1 = float((ev1.pos_value_w + ev1.neg_value_w).sum()) / f_ref
             # Bounds re-linearised at the new point: the next QP's, and the final check's.
-            bounds_next = force_bounds(problem, s.peak_margin, _power_lin(f1, ev1))
+            bounds_next = parts.bounds(_power_lin(f1, ev1))
             power_ok = self._within(f1, bounds_next)
             f0, ev0 = f1, ev1
             have_good = True
@@ -218,19 +226,18 @@ class OptimalAllocator:
         if not power_ok:
             # Out of re-linearisations above a power limit: step back to P (1 − s) / V,
             # which is inside the true limit, and hold those wheels there.
-            safe = power_safe_forces(problem, np.clip(f1, bounds.lower_n, bounds.upper_n),
+            safe = power_safe_forces(problem, np.minimum(np.maximum(f1, bounds.lower_n),
+                                                         bounds.upper_n),
                                      ev1.slip)
             held = safe != f1
             bounds = ForceBounds(np.where(held & (safe < 0.0), safe, bounds.lower_n),
                                  np.where(held & (safe > 0.0), safe, bounds.upper_n))
-            target = float(np.clip(problem.required_force_n, np.sum(bounds.lower_n),
-                                   np.sum(bounds.upper_n)))
+            target = _clip_float(problem.required_force_n, bounds)
             h_p, h_m = self._curvatures(ev1, f_ref)
             f1 = _repair_sum(safe, bounds, target, 1.0 / np.where(safe >= 0.0, h_p, h_m))
             ev1 = model.evaluate(f1)
             note += "; power limit held conservatively"
-        target = float(np.clip(problem.required_force_n, bounds.lower_n.sum(),
-                               bounds.upper_n.sum()))
+        target = _clip_float(problem.required_force_n, bounds)
         failure = self._check_residuals(f1, bounds, target)
         if failure is not None:
             return fallback_result(problem, s, failure, solve_time_us=solve_us,
@@ -242,14 +249,15 @@ class OptimalAllocator:
         msg = (f"mobility mode: demand {problem.required_force_n:.1f} N beyond capacity"
                if saturated else "")
         msg = (msg + f"{note}; {iterations} QP(s), {osqp_iters} OSQP iterations").lstrip("; ")
+        self._warm = (f1, ev1)
         return build_result(problem, f1, ev1.slip, status_out, bounds, s, message=msg,
                             solve_time_us=solve_us, iterations=iterations)
 
     # ------------------------------------------------------------------ helpers
     def _start_point(self, problem: AllocationProblem, peak: FloatArray) -> FloatArray:
         if self._last_force is not None:
-            return np.asarray(np.clip(self._last_force, -peak, peak), dtype=float)
-        total = float(np.sum(peak))
+            return np.minimum(np.maximum(self._last_force, -peak), peak)
+        total = float(peak.sum())
         share = peak / total if total > 0.0 else np.zeros_like(peak)
         lo = np.maximum(-peak, problem.min_torque_nm / problem.rolling_radius_m)
         hi = np.minimum(peak, problem.max_torque_nm / problem.rolling_radius_m)
@@ -343,6 +351,12 @@ class OptimalAllocator:
         counts &= span > 1e-9 * f_ref
         dg = np.where(counts, dg, 0.0)
         return float((dg * dg / (2.0 * h_true)).sum())
+
+
+def _clip_float(value: float, bounds: ForceBounds) -> float:
+    """``clip(value, Σ lower, Σ upper)`` on Python floats (``np.clip``'s order: the upper
+    end wins when the ends cross)."""
+    return float(min(max(value, float(bounds.lower_n.sum())), float(bounds.upper_n.sum())))
 
 
 def _power_lin(force: FloatArray, ev: BranchModel) -> PowerLinearisation:

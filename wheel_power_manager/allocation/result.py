@@ -34,15 +34,14 @@ def build_result(problem: AllocationProblem, force_n: FloatArray, slip: FloatArr
                  iterations: int = 0) -> AllocationResult:
     """Everything the caller wants to know about ``force_n`` on a problem without bad
     numbers (losses at the true speed, not the floored one used by the cost)."""
+    force_n = np.asarray(force_n, dtype=float)
     v = problem.speed_mps
     r = problem.rolling_radius_m
-    torque = np.clip(force_n * r, problem.min_torque_nm, problem.max_torque_nm)
-    total = float(np.sum(force_n))
+    torque = np.minimum(np.maximum(force_n * r, problem.min_torque_nm), problem.max_torque_nm)
+    total = float(force_n.sum())
     yaw = float(np.dot(problem.y_m, force_n))
-    p_in = efficiency.wheel_input_power_w(force_n, slip, v)
-    slip_loss = float(np.sum(efficiency.slip_power_loss_w(force_n, slip, v)))
-    drl_loss = efficiency.driveline_source_power_w(
-        p_in, problem.efficiency_positive, problem.efficiency_negative) - float(np.sum(p_in))
+    flows = efficiency.power_flows(force_n, slip, v, problem.efficiency_positive,
+                                   problem.efficiency_negative)
     # p_x counts what the wheels can put down this instant: friction, torque and power (the
     # power cap at the current slip, P (1 − s) / V).
     torque_cap = problem.max_torque_nm
@@ -61,11 +60,10 @@ def build_result(problem: AllocationProblem, force_n: FloatArray, slip: FloatArr
         unallocated_force_n=problem.required_force_n - total,
         unallocated_yaw_moment_nm=0.0 if mz is None else mz - yaw,
         saturated=saturation_flags(force_n, bounds, settings.saturation_fraction),
-        slip_loss_w=slip_loss,
-        driveline_loss_w=float(drl_loss),
-        slip_efficiency=efficiency.slip_efficiency(force_n, slip),
-        driveline_efficiency=efficiency.driveline_efficiency(
-            p_in, problem.efficiency_positive, problem.efficiency_negative),
+        slip_loss_w=flows.slip_loss_w,
+        driveline_loss_w=flows.source_w - flows.input_w,
+        slip_efficiency=flows.slip_efficiency,
+        driveline_efficiency=flows.driveline_efficiency,
         solve_time_us=solve_time_us,
         iterations=iterations,
         p_x=mob.p_x,

@@ -7,6 +7,7 @@ driving definition ``s = 1 − V_x / (ω r_d)``, so ``V_t = V_x / (1 − s)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -61,13 +62,9 @@ def driveline_efficiency(wheel_power_w: ArrayLike, efficiency_positive: ArrayLik
     Returns 1 when no power flows.
     """
     p = np.asarray(wheel_power_w, dtype=float)
-    total = float(np.sum(p))
+    total = float(p.sum())
     source = driveline_source_power_w(p, efficiency_positive, efficiency_negative)
-    if abs(total) < _EPS_W:
-        return 1.0
-    if total > 0.0:
-        return total / source if source > 0.0 else 0.0
-    return source / total if source < 0.0 else 0.0
+    return _driveline_efficiency(total, source)
 
 
 def power_fractions(wheel_power_w: ArrayLike) -> FloatArray:
@@ -109,6 +106,53 @@ class PowerBalance:
         return self.output_w / self.engine_w if self.engine_w > _EPS_W else 1.0
 
 
+class PowerFlows(NamedTuple):
+    """The sums every efficiency figure of one instant is made of, from one pass over the
+    wheels (a control cycle needs all of them; the separate functions above would recompute
+    the same per-wheel terms several times)."""
+
+    #: per-wheel input power P_in,i, W
+    wheel_power_w: FloatArray
+    #: Σ P_in,i, W
+    input_w: float
+    #: Σ P_δ,i, W
+    slip_loss_w: float
+    #: power taken from the driveline's source, W (see :func:`driveline_source_power_w`)
+    source_w: float
+    #: η_δ of eq. 17/18
+    slip_efficiency: float
+    #: η_M of eq. 9
+    driveline_efficiency: float
+
+
+def power_flows(force_n: ArrayLike, slip: ArrayLike, speed_mps: float,
+                efficiency_positive: ArrayLike, efficiency_negative: ArrayLike) -> PowerFlows:
+    """Eq. 6, 9, 17, 18 at once: the same numbers as :func:`wheel_input_power_w`,
+    :func:`slip_power_loss_w`, :func:`driveline_source_power_w`, :func:`slip_efficiency` and
+    :func:`driveline_efficiency`, up to the rounding of the sums."""
+    f = np.asarray(force_n, dtype=float)
+    s = np.asarray(slip, dtype=float)
+    g = f / (1.0 - s)  # F V_t / V
+    sum_g = float(g.sum())
+    sum_gs = float((g * s).sum())
+    p = g * speed_mps
+    p_in = sum_g * speed_mps
+    source = float(np.where(p >= 0.0, p / np.asarray(efficiency_positive, dtype=float),
+                            p * np.asarray(efficiency_negative, dtype=float)).sum())
+    eta_slip = 1.0 if abs(sum_g) < _EPS_W else 1.0 - sum_gs / sum_g
+    return PowerFlows(wheel_power_w=p, input_w=p_in, slip_loss_w=sum_gs * speed_mps,
+                      source_w=source, slip_efficiency=eta_slip,
+                      driveline_efficiency=_driveline_efficiency(p_in, source))
+
+
+def _driveline_efficiency(total_w: float, source_w: float) -> float:
+    if abs(total_w) < _EPS_W:
+        return 1.0
+    if total_w > 0.0:
+        return total_w / source_w if source_w > 0.0 else 0.0
+    return source_w / total_w if source_w < 0.0 else 0.0
+
+
 def power_balance(force_n: ArrayLike, slip: ArrayLike, speed_mps: float,
                   rolling_resistance_n: ArrayLike, efficiency_positive: ArrayLike,
                   efficiency_negative: ArrayLike, energy: EnergySource) -> PowerBalance:
@@ -116,14 +160,12 @@ def power_balance(force_n: ArrayLike, slip: ArrayLike, speed_mps: float,
 
     ``rolling_resistance_n``: per-wheel R_x,i = f_i R_z,i (positive numbers).
     """
-    f = np.asarray(force_n, dtype=float)
-    s = np.asarray(slip, dtype=float)
-    p_in_i = wheel_input_power_w(f, s, speed_mps)
-    p_in = float(np.sum(p_in_i))
-    p_slip = float(np.sum(slip_power_loss_w(f, s, speed_mps)))
-    p_roll = float(np.sum(np.asarray(rolling_resistance_n, dtype=float))) * abs(speed_mps)
+    flows = power_flows(force_n, slip, speed_mps, efficiency_positive, efficiency_negative)
+    p_in = flows.input_w
+    p_slip = flows.slip_loss_w
+    p_roll = float(np.asarray(rolling_resistance_n, dtype=float).sum()) * abs(speed_mps)
     p_out = p_in - p_slip - p_roll
-    p_drl_in = driveline_source_power_w(p_in_i, efficiency_positive, efficiency_negative)
+    p_drl_in = flows.source_w
     p_drl = p_drl_in - p_in
     eta_src = energy.transmission_efficiency if energy.kind == "fuel" else energy.drive_efficiency
     # The source delivers through its own efficiency; in braking it receives less than the
@@ -137,9 +179,8 @@ def power_balance(force_n: ArrayLike, slip: ArrayLike, speed_mps: float,
         driveline_loss_w=p_drl,
         transmission_loss_w=p_engine - p_drl_in,
         engine_w=p_engine,
-        slip_efficiency=slip_efficiency(f, s),
-        driveline_efficiency=driveline_efficiency(p_in_i, efficiency_positive,
-                                                  efficiency_negative),
+        slip_efficiency=flows.slip_efficiency,
+        driveline_efficiency=flows.driveline_efficiency,
     )
 
 
@@ -181,9 +222,10 @@ def mobility_indices(resistance_n: float, normal_load_n: ArrayLike, friction: Ar
     driveline can actually put down).  A zero capacity gives −inf indices (cannot move)."""
     rz = np.asarray(normal_load_n, dtype=float)
     mu = np.asarray(friction, dtype=float)
-    grip = float(np.sum(mu * rz))
-    drive = float(np.sum(np.minimum(np.asarray(max_torque_nm, dtype=float)
-                                    / np.asarray(rolling_radius_m, dtype=float), mu * rz)))
+    mu_rz = mu * rz
+    grip = float(mu_rz.sum())
+    drive = float(np.minimum(np.asarray(max_torque_nm, dtype=float)
+                             / np.asarray(rolling_radius_m, dtype=float), mu_rz).sum())
 
     def index(capacity: float) -> float:
         if capacity <= 0.0:
