@@ -16,6 +16,7 @@ branch smoothly; at the optimum at most one of them is non-zero.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -172,6 +173,7 @@ class CycleLossModel:
         self.pos_curv0 = 2.0 * ds0 / eta_pos
         self.neg_grad0 = 1.0 - eta_neg
         self.neg_curv0 = 2.0 * eta_neg * ds0
+        self._consts: list[tuple[float, ...]] | None = None
 
     def guess(self, prev: BranchModel, prev_force: FloatArray,
               force: FloatArray) -> FloatArray:
@@ -181,7 +183,102 @@ class CycleLossModel:
         return np.asarray(np.maximum(s_next, 0.0) * self.b * same - (~same), dtype=float)
 
     def evaluate(self, force_n: FloatArray, x_guess: FloatArray | None = None) -> BranchModel:
-        """Both branches at ``force_n`` (signed, |F| < D); ``x_guess`` < 0 means none."""
+        """Both branches at ``force_n`` (signed, |F| < D); ``x_guess`` < 0 means none.
+
+        Up to :attr:`LOOP_MAX_WHEELS` wheels the same formulas run wheel by wheel on Python
+        floats: on arrays this short every numpy call costs more than the arithmetic it
+        does, so the loop is several times faster; beyond that the vectorised form wins.
+        Both give the same numbers up to rounding (test_alloc_model checks it)."""
+        if force_n.shape[0] <= self.LOOP_MAX_WHEELS:
+            return self._evaluate_loop(force_n, x_guess)
+        return self._evaluate_vector(force_n, x_guess)
+
+    LOOP_MAX_WHEELS = 16
+
+    def _evaluate_loop(self, force_n: FloatArray, x_guess: FloatArray | None) -> BranchModel:
+        if self._consts is None:
+            self._consts = list(zip(
+                self.inv_d.tolist(), self.b.tolist(), self.inv_b.tolist(), self.c.tolist(),
+                self.inv_c.tolist(), self.e.tolist(), self.one_minus_e.tolist(),
+                self.dcb.tolist(), self.grip.astype(float).tolist(), self.c1_pos.tolist(),
+                self.c1_diff.tolist(), self.pos_grad0.tolist(), self.pos_curv0.tolist(),
+                self.neg_grad0.tolist(), self.neg_curv0.tolist(), strict=True))
+        guesses = [-1.0] * force_n.shape[0] if x_guess is None else x_guess.tolist()
+        atan, tan, asin, sqrt = math.atan, math.tan, math.asin, math.sqrt
+        newton_max = self._NEWTON_MAX
+        cols: list[list[float]] = [[] for _ in range(12)]
+        (c_slip, c_pv, c_pg, c_pc, c_nv, c_ng, c_nc, c_pp, c_pdp, c_np, c_ndp,
+         c_ds) = cols
+        for f, xg, (inv_d, b, inv_b, c, inv_c, e, one_minus_e, dcb, grip, c1_pos, c1_diff,
+                    pg0, pc0, ng0, nc0) in zip(force_n.tolist(), guesses, self._consts,
+                                               strict=True):
+            a = abs(f)
+            neg = f < 0.0
+            ratio = min(a * inv_d, 1.0 - 1e-9)
+            target = tan(asin(ratio) * inv_c)
+            x = xg if xg >= 0.0 else target
+            for _ in range(newton_max):
+                one_x2 = 1.0 + x * x
+                dphi = one_minus_e + e / one_x2
+                step = (x - e * (x - atan(x)) - target) / dphi
+                x = max(x - step, 0.0)
+                if abs(step) <= 1e-12:
+                    break
+            one_x2 = 1.0 + x * x
+            dphi = one_minus_e + e / one_x2
+            s = x * inv_b
+            cos_ct = sqrt(1.0 - ratio * ratio)
+            one_p2 = 1.0 + target * target
+            dtheta = dphi / one_p2
+            d2theta = (-2.0 * e * x / (one_x2 * one_x2) - 2.0 * target * dphi * dtheta) / one_p2
+            df = dcb * cos_ct * dtheta
+            d2f = dcb * b * (cos_ct * d2theta - c * ratio * dtheta * dtheta)
+            ds = grip / max(df, _TINY)
+            d2s = -d2f * ds * ds * ds
+            sgn = -1.0 if neg else 1.0
+            sig_s = sgn * s
+            k = 1.0 / (1.0 - sig_s)
+            k2 = k * k
+            dk = sgn * ds * k2
+            d2k = sgn * d2s * k2 + 2.0 * ds * ds * k2 * k
+            c1 = c1_pos + c1_diff if neg else c1_pos
+            value = a * (c1 * k - sgn)
+            dpower = k + a * dk
+            grad = c1 * dpower - sgn
+            curv = c1 * (2.0 * dk + a * d2k)
+            power = a * k
+            c_slip.append(sig_s)
+            c_ds.append(ds)
+            if neg:
+                c_pv.append(0.0)
+                c_pg.append(pg0)
+                c_pc.append(pc0)
+                c_nv.append(value)
+                c_ng.append(grad)
+                c_nc.append(curv)
+                c_pp.append(0.0)
+                c_pdp.append(1.0)
+                c_np.append(power)
+                c_ndp.append(dpower)
+            else:
+                c_pv.append(value)
+                c_pg.append(grad)
+                c_pc.append(curv)
+                c_nv.append(0.0)
+                c_ng.append(ng0)
+                c_nc.append(nc0)
+                c_pp.append(power)
+                c_pdp.append(dpower)
+                c_np.append(0.0)
+                c_ndp.append(1.0)
+        arr = np.array(cols, dtype=float)
+        return BranchModel(slip=arr[0], pos_value_w=arr[1], pos_grad=arr[2], pos_curv=arr[3],
+                           neg_value_w=arr[4], neg_grad=arr[5], neg_curv=arr[6],
+                           pos_power_n=arr[7], pos_dpower=arr[8], neg_power_n=arr[9],
+                           neg_dpower=arr[10], dslip=arr[11])
+
+    def _evaluate_vector(self, force_n: FloatArray,
+                         x_guess: FloatArray | None) -> BranchModel:
         a = np.abs(force_n)
         neg = force_n < 0.0
         pos = ~neg
