@@ -9,9 +9,8 @@ test/vcan (QEMU guest).
 from __future__ import annotations
 
 import errno
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import can
@@ -35,15 +34,7 @@ from wheel_power_manager.io.can_status import (
 _channel_seq = iter(range(1_000_000))
 
 
-@pytest.fixture(autouse=True)
-def no_bus_left_open() -> Iterator[None]:
-    """A test that leaves a CAN bus (or its threads) behind fails."""
-    yield
-    leaked = CanBus.open_instances()
-    for b in leaked:
-        b.shutdown()
-    assert not leaked, f"test left {len(leaked)} CAN bus(es) open"
-    assert not [t for t in threading.enumerate() if t.name.startswith("wpm-can")]
+pytestmark = pytest.mark.usefixtures("no_bus_left_open")
 
 
 @pytest.fixture

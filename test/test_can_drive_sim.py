@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Iterator
 
@@ -25,15 +24,7 @@ W4 = ("a1_left", "a1_right", "a2_left", "a2_right")
 _seq = iter(range(1_000_000))
 
 
-@pytest.fixture(autouse=True)
-def no_bus_left_open() -> Iterator[None]:
-    yield
-    leaked = CanBus.open_instances()
-    for b in leaked:
-        b.shutdown()
-    assert not leaked, f"test left {len(leaked)} CAN bus(es) open"
-    assert not [t for t in threading.enumerate()
-                if t.name.startswith(("wpm-can", "wpm-drive-sim"))]
+pytestmark = pytest.mark.usefixtures("no_bus_left_open")
 
 
 @pytest.fixture

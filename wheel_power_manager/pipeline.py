@@ -232,7 +232,10 @@ class Pipeline:
         force = command.torque_nm / r
         # The slip estimate can be anything on a spinning or locked wheel; the efficiency
         # formulas need s < 1 (finite theoretical speed).
-        slip = np.clip(np.nan_to_num(estimate.slip, nan=0.0), -0.99, 0.99)
+        slip = estimate.slip
+        if not np.isfinite(slip).all():
+            slip = np.nan_to_num(slip, nan=0.0)
+        slip = np.minimum(np.maximum(slip, -0.99), 0.99)
         loads = np.where(np.isfinite(estimate.normal_load_n), estimate.normal_load_n, 0.0)
         balance = power_balance(force, slip, estimate.speed_mps, self._f * loads,
                                 v.efficiency_positive, v.efficiency_negative, v.energy)

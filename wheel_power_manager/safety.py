@@ -13,6 +13,7 @@ Every reason for a safe state is reported in the command, for /diagnostics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +47,7 @@ class SafetyGate:
         self.settings = settings or GateSettings()
         self._n = vehicle.n_wheels
         self._max_power_w = np.array(vehicle.max_power_w, dtype=float)
+        self._max_power_list = self._max_power_w.tolist()
         self.set_limits(np.array(vehicle.min_torque_nm, dtype=float),
                         np.array(vehicle.max_torque_nm, dtype=float))
         self._last = np.zeros(self._n)
@@ -68,6 +70,10 @@ class SafetyGate:
         self._max = hi
         # Full scale for the rate limits: the larger of the two directions per wheel.
         self._full_scale = np.maximum(np.maximum(hi, -lo), 1e-9)
+        # The same as Python floats for the per-wheel loop of apply().
+        self._min_list: list[float] = lo.tolist()
+        self._max_list: list[float] = hi.tolist()
+        self._full_scale_list: list[float] = self._full_scale.tolist()
 
     def set_rates(self, ramp_up_time_s: float, ramp_down_time_s: float) -> None:
         """Change the rate limits at run time (validated like :class:`GateSettings`)."""
@@ -81,6 +87,7 @@ class SafetyGate:
         if p.shape != (self._n,) or not np.all(np.isfinite(p)) or np.any(p <= 0.0):
             raise InputError(f"power limits need {self._n} finite values > 0")
         self._max_power_w = p.copy()
+        self._max_power_list: list[float] = p.tolist()
 
     @property
     def max_power_w(self) -> FloatArray:
@@ -127,56 +134,75 @@ class SafetyGate:
         if target.shape != (self._n,):
             reasons.append(f"allocator gave {target.shape} torques for {self._n} wheels")
             target = np.zeros(self._n)
-        bad = ~np.isfinite(target)
-        if np.any(bad):
-            reasons.append(f"non-finite torque requested on wheels {np.flatnonzero(bad).tolist()}")
-            target = np.where(bad, 0.0, target)
+        finite = np.isfinite(target)
+        bad_any = not bool(finite.all())
+        if bad_any:
+            reasons.append(f"non-finite torque requested on wheels "
+                           f"{np.flatnonzero(~finite).tolist()}")
         if not wheel_fresh:
             reasons.append("wheel states stale")
         if not demand_fresh:
             reasons.append("demand stale")
         if self._estop:
             reasons.append(self._estop_reason or "emergency stop")
-        safe_state = (not wheel_fresh) or (not demand_fresh) or self._estop or bool(np.any(bad))
-        if safe_state:
-            target = np.zeros(self._n)
-        target = np.clip(target, self._min, self._max)
-        if wheel_speed_radps is not None:
-            w = np.abs(np.asarray(wheel_speed_radps, dtype=float))
-            ok = np.isfinite(w) & (w > 1e-6)
-            cap = np.where(ok, self._max_power_w / np.where(ok, w, 1.0), np.inf)
-            target = np.clip(target, -cap, cap)
-        if self._last_t_s is None or not np.isfinite(t_s):
+        safe_state = (not wheel_fresh) or (not demand_fresh) or self._estop or bad_any
+        if self._last_t_s is None or not math.isfinite(t_s):
             dt = self.settings.max_dt_s
         else:
             # Time going backwards or repeating: no time has passed, nothing may change
             # except towards zero at most one cycle's worth.
             dt = min(max(t_s - self._last_t_s, 0.0), self.settings.max_dt_s)
-        if np.isfinite(t_s):
+        if math.isfinite(t_s):
             self._last_t_s = t_s if self._last_t_s is None else max(self._last_t_s, t_s)
-        out = self._rate_limit(target, dt)
+        # Per wheel on Python floats: on a handful of wheels that is several times cheaper
+        # than the two dozen numpy calls the same logic takes on arrays.
+        n = self._n
+        want = [0.0] * n if safe_state else target.tolist()
+        if wheel_speed_radps is None:
+            caps = [math.inf] * n
+        else:
+            caps = [p / abs(w) if math.isfinite(w) and abs(w) > 1e-6 else math.inf
+                    for p, w in zip(self._max_power_list,
+                                    np.asarray(wheel_speed_radps, dtype=float).tolist(),
+                                    strict=True)]
+        out = self._rate_limit(want, caps, dt)
         self._last = out
         return TorqueCommand(t_s=float(t_s), torque_nm=out.copy(), safe_state=safe_state,
                              reasons=tuple(reasons))
 
-    def _rate_limit(self, target: FloatArray, dt_s: float) -> FloatArray:
-        up = self._full_scale * dt_s / self.settings.ramp_up_time_s
-        down = self._full_scale * dt_s / self.settings.ramp_down_time_s
-        last = self._last
-        # Moving away from zero (same sign, larger magnitude) is limited by the up rate;
-        # anything towards zero by the down rate.  A sign change goes through zero first.
-        same_side = np.sign(target) * np.sign(last) >= 0.0
-        growing = same_side & (np.abs(target) > np.abs(last))
-        shrink_to = np.where(same_side, target, 0.0)
+    def _rate_limit(self, target: list[float], power_cap: list[float],
+                    dt_s: float) -> FloatArray:
+        """Absolute and power limits on ``target``, then the rate limit from the last
+        command; one wheel at a time on Python floats."""
+        ramp_up = self.settings.ramp_up_time_s
+        ramp_down = self.settings.ramp_down_time_s
         # Within a hair of the step (clock round-off in dt), land exactly on the target: a
         # ramp to zero must end at 0.0, not at 1e-13.
         tol = 1.0 + 1e-6
-        step_down = shrink_to - last
-        shrunk = np.where(np.abs(step_down) <= down * tol, shrink_to,
-                          last + np.clip(step_down, -down, down))
-        step_up = target - last
-        grown = np.where(np.abs(step_up) <= up * tol, target, last + np.clip(step_up, -up, up))
-        out = np.where(growing, grown, shrunk)
-        # Never beyond the absolute limits, whatever the previous command was (the limits may
-        # have been lowered at run time).
-        return np.asarray(np.clip(out, self._min, self._max), dtype=float)
+        out: list[float] = []
+        for t, last, cap, lo, hi, full in zip(target, self._last.tolist(), power_cap,
+                                              self._min_list, self._max_list,
+                                              self._full_scale_list, strict=True):
+            t = min(max(t, lo), hi)
+            t = min(max(t, -cap), cap)
+            # Moving away from zero (same sign, larger magnitude) is limited by the up rate;
+            # anything towards zero by the down rate.  A sign change goes through zero first.
+            same_side = _sign(t) * _sign(last) >= 0.0
+            if same_side and abs(t) > abs(last):
+                up = full * dt_s / ramp_up
+                step = t - last
+                val = t if abs(step) <= up * tol else last + min(max(step, -up), up)
+            else:
+                down = full * dt_s / ramp_down
+                shrink_to = t if same_side else 0.0
+                step = shrink_to - last
+                val = (shrink_to if abs(step) <= down * tol
+                       else last + min(max(step, -down), down))
+            # Never beyond the absolute limits, whatever the previous command was (the
+            # limits may have been lowered at run time).
+            out.append(min(max(val, lo), hi))
+        return np.array(out, dtype=float)
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0

@@ -7,24 +7,15 @@ from __future__ import annotations
 
 import os
 import shutil
-import threading
-from collections.abc import Iterator
 
 import pytest
-
-from wheel_power_manager.io.can_bus import CanBus
 
 from .vcan_env import socketcan_problem
 
 
 @pytest.fixture(autouse=True)
-def no_bus_left_open() -> Iterator[None]:
-    yield
-    leaked = CanBus.open_instances()
-    for b in leaked:
-        b.shutdown()
-    assert not leaked, f"test left {len(leaked)} CAN bus(es) open"
-    assert not [t for t in threading.enumerate() if t.name.startswith("wpm-can")]
+def _no_bus_left_open(no_bus_left_open: None) -> None:
+    """Every vcan test checks for leaked buses (the fixture is in test/conftest.py)."""
 
 
 @pytest.fixture(scope="session")

@@ -121,15 +121,7 @@ class SpeedFilter:
         if learn_scale:
             kf.update(z, R=r, H=h)
         else:
-            x0 = kf.x.copy()
-            p0 = kf.P.copy()
-            kf.update(z, R=r, H=h)
-            k = np.array(kf.K, dtype=float).reshape(N_STATE, len(rows))
-            k[IDX_SCALE, :] = 0.0
-            kf.x = x0 + k @ np.asarray(kf.y, dtype=float).reshape(len(rows))
-            ikh = self._eye - k @ h
-            # Joseph form: valid for any gain, so for the Schmidt gain too.
-            kf.P = ikh @ p0 @ ikh.T + k @ r @ k.T
+            schmidt_update(kf, z, r, h, self._eye)
         # Joseph form keeps P symmetric in exact arithmetic; rounding still drifts it.
         p = kf.P
         kf.P = 0.5 * (p + p.T)
@@ -154,3 +146,38 @@ class SpeedFilter:
 
     def is_finite(self) -> bool:
         return math.isfinite(float(self._kf.x.sum()) + float(self._kf.P.sum()))
+
+
+def schmidt_update(kf: KalmanFilter, z: FloatArray, r: FloatArray, h: FloatArray,
+                   eye: FloatArray) -> None:
+    """The Kalman update of ``kf`` with ε (:data:`IDX_SCALE`) a consider state: the gain's ε
+    row is zero, the covariance follows in Joseph form (valid for any gain).
+
+    filterpy's ``update`` computes the optimal gain and its posterior, which the Schmidt
+    filter would then throw away and redo; this writes the same equations once.  The state
+    stays in the filterpy object (``x``, ``P``, and ``K``, ``y``, ``S`` as filterpy sets
+    them, with the Schmidt gain in ``K``); test_estim_filter checks it against filterpy's
+    ``update`` followed by the Schmidt correction to 1e-12.
+    """
+    x = kf.x
+    p = kf.P
+    y = z - h @ x
+    pht = p @ h.T
+    s = h @ pht + r
+    si = np.linalg.inv(s)
+    k = pht @ si
+    k[IDX_SCALE, :] = 0.0
+    ikh = eye - k @ h
+    kf.x = x + k @ y
+    kf.P = ikh @ p @ ikh.T + k @ r @ k.T
+    # What filterpy's update leaves behind, so the object reads the same afterwards.
+    kf.y = y
+    kf.S = s
+    kf.SI = si
+    kf.K = k
+    kf.z = z.copy()
+    kf.x_post = kf.x.copy()
+    kf.P_post = kf.P.copy()
+    kf._log_likelihood = None
+    kf._likelihood = None
+    kf._mahalanobis = None

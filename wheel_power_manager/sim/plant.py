@@ -50,6 +50,7 @@ V_ROLL_MPS = 0.05
 #: 5 cm of road at 5 m/s, the grid spacing; at 20 m/s wavelengths below ~0.4 m are
 #: smoothed, which the tyre's contact patch does anyway)
 TERRAIN_EVERY = 10
+_INV_V_ROLL = 1.0 / V_ROLL_MPS
 
 
 @dataclass(frozen=True)
@@ -143,36 +144,41 @@ class Plant:
         self.r = 0.0
         self.ax = 0.0
         self.ay = 0.0
-        self.omega = np.full(n, self.vx) / self.r0
+        #: the hot path keeps the per-wheel states as Python lists: on 8 wheels a scalar
+        #: loop with ``math`` costs a fraction of ~90 numpy calls of ~1 µs each
+        self._om: list[float] = (np.full(n, self.vx) / self.r0).tolist()
         # suspension: heave z (up), pitch p (nose up), roll q (left up), and rates
-        self._qq = np.zeros(6)  # [q, q̇], updated in place
+        self._qq = [0.0] * 6  # [q, q̇]
         self._weight = self.m * GRAVITY_MPS2
         self._g = self._geometry()
-        self._kg = self._g * self.k
-        self._cg = self._g * self.c
         self._kdelta0 = self.k * self.delta0
-        self._c = self.c.copy()
-        self._ones = np.ones(n)
         self._sens = float(opt.radius_load_sensitivity_mpn)
         self.n = n
-        self._inv_inertia = np.array([1.0 / self.m, 1.0 / self.ip, 1.0 / self.ir])
-        self._inv_inertia_dt = self._inv_inertia * 1e-3
-        self._kcg = np.vstack((self._kg, self._cg))
+        self._inv_inertia = (1.0 / self.m, 1.0 / self.ip, 1.0 / self.ir)
         self._dt = -1.0
         self._slow_k = TERRAIN_EVERY
-        self._wheel_m = self._wheel_matrix()
-        self._force_m = self._force_matrix()
+        self._susp = list(zip(self.k.tolist(), (self.k * self.a).tolist(),
+                              (self.k * self.b).tolist(), self.c.tolist(),
+                              (self.c * self.a).tolist(), (self.c * self.b).tolist(),
+                              self.a.tolist(), self.b.tolist(), strict=True))
+        self._max_abs_b = float(np.max(np.abs(self.b)))
+        self._r0_list: list[float] = self.r0.tolist()
+        self._j_list: list[float] = self.j.tolist()
+        self._geo: list[tuple[float, ...]] = []
+        self._update_geometry()
         self._settle_suspension()
         self.books = EnergyBooks()
-        #: per-wheel ∫max(Tω, 0)dt and ∫min(Tω, 0)dt, J: the driveline's branch losses
+        #: per-wheel ∫max(Tω, 0)dt and ∫Tω dt, J: the driveline's branch losses
         #: follow from these exactly (η⁺ on positive flow, η⁻ on negative)
-        self._wheel_pos = np.zeros(n)
-        self._wheel_all = np.zeros(n)
-        self.wheel_torque_nm = np.zeros(n)
-        self.omega_mid = self.omega.copy()
+        self._wheel_pos = [0.0] * n
+        self._wheel_all = [0.0] * n
+        self._torque: list[float] | FloatArray = [0.0] * n
+        self._om_mid: list[float] = list(self._om)
         f = self._forces_now()
-        self._last = (f.slip, f.force_long_n, f.force_lat_n, f.normal_load_n,
-                      f.rolling_resistance_n, f.radius_m, f.friction)
+        self._last: tuple[list[float] | FloatArray, ...] = (
+            f.slip, f.force_long_n, f.force_lat_n, f.normal_load_n, f.rolling_resistance_n,
+            f.radius_m, f.friction)
+        self._forces: WheelForces | None = None
 
     # ------------------------------------------------------------------ set-up helpers
     def _geometry(self) -> FloatArray:
@@ -188,7 +194,7 @@ class Plant:
         # At rest on a grade the tyres hold W sin θ at ground level: a nose-up moment h W sin θ.
         rhs = (g * self.k) @ (self.delta0 + road) - np.array(
             [w * math.cos(th), -self.h * w * math.sin(th), 0.0])
-        self._qq[:3] = np.linalg.solve(kmat, rhs)
+        self._qq[:3] = np.linalg.solve(kmat, rhs).tolist()
 
     def _forces_now(self) -> WheelForces:
         ts = self.terrain.sample(self.s_m + self.a)
@@ -217,8 +223,18 @@ class Plant:
         self.steer_rad = np.asarray(steer_rad, dtype=float).copy()
         self._cs = np.cos(self.steer_rad)
         self._sn = np.sin(self.steer_rad)
-        self._wheel_m = self._wheel_matrix()
-        self._force_m = self._force_matrix()
+        self._update_geometry()
+
+    def _update_geometry(self) -> None:
+        """Per wheel: rows of the wheel matrix ([vx, vy, r] → u, w) and of the force
+        matrix ([F_l − R, −F_s] → ΣF_x, ΣF_y, M_z), as tuples of Python floats."""
+        wm, fm = self._wheel_matrix(), self._force_matrix()
+        n = self.n
+        self._geo = [(float(wm[0, i]), float(wm[1, i]), float(wm[2, i]),
+                      float(wm[0, n + i]), float(wm[1, n + i]), float(wm[2, n + i]),
+                      float(fm[0, i]), float(fm[0, n + i]), float(fm[1, i]),
+                      float(fm[1, n + i]), float(fm[2, i]), float(fm[2, n + i]))
+                     for i in range(n)]
 
     def _sample_slow(self, dt: float) -> None:
         """Sample the terrain now and where the wheels will be ``TERRAIN_EVERY`` steps on;
@@ -226,115 +242,156 @@ class Plant:
         horizon = TERRAIN_EVERY * dt * self.vx
         rows, shape = self.terrain.fields(self.s_m + self.a)
         ahead, _ = self.terrain.fields(self.s_m + self.a + horizon)
-        road0 = self._kdelta0 + self.k * rows[:, 2] + self._c * rows[:, 3] * self.vx
-        road1 = self._kdelta0 + self.k * ahead[:, 2] + self._c * ahead[:, 3] * self.vx
-        self._droad = (road1 - road0) * (1.0 / TERRAIN_EVERY)
-        self._road = road0 - self._droad  # the first step of the period adds it back
+        road0 = self._kdelta0 + self.k * rows[:, 2] + self.c * rows[:, 3] * self.vx
+        road1 = self._kdelta0 + self.k * ahead[:, 2] + self.c * ahead[:, 3] * self.vx
+        droad = (road1 - road0) * (1.0 / TERRAIN_EVERY)
+        self._droad: list[float] = droad.tolist()
+        self._road: list[float] = (road0 - droad).tolist()  # the first step adds it back
         self._mu = rows[:, 0].copy()
         self._froll = rows[:, 1].copy()
         bb, cc, ee = shape.T
-        self._b_mf, self._e_mf = bb.copy(), ee.copy()
-        self._c_mf = cc.copy()
-        self._bc = bb * cc
+        self._surf_w = list(zip(self._mu.tolist(), self._froll.tolist(), bb.tolist(),
+                                cc.tolist(), ee.tolist(), (bb * cc).tolist(), strict=True))
         self._grade = self.terrain.grade_rad(self.s_m)
         self._sin_g = math.sin(self._grade)
         self._weight_cos = self._weight * math.cos(self._grade)
         # tanh(u / 0.05) is 1 to 1e-4 above 0.25 m/s: skip it while every wheel is faster
-        self._forward = bool(self.vx - abs(self.r) * float(np.max(np.abs(self.b)))
-                             > 4.0 * V_EPS_MPS)
-        self._roll_full = bool(self.vx > 0.5 and abs(self.r) * float(np.max(np.abs(self.b)))
-                               < 0.1)
+        self._forward = self.vx - abs(self.r) * self._max_abs_b > 4.0 * V_EPS_MPS
+        self._roll_full = self.vx > 0.5 and abs(self.r) * self._max_abs_b < 0.1
         self._slow_k = 0
 
     def step(self, wheel_torque_nm: FloatArray, dt: float) -> None:
-        """Advance by ``dt`` seconds with the given torques at the wheels (N·m).
+        """Advance by ``dt`` seconds with the given torques at the wheels (N·m)."""
+        self.step_list(np.asarray(wheel_torque_nm, dtype=float).tolist(), dt)
 
-        Written for speed: each line is one or two numpy calls on n-wheel arrays (a call
-        costs ~1 µs on 8 elements on this machine, so the number of calls is the cost)."""
+    def step_list(self, torque: list[float], dt: float) -> None:
+        """:meth:`step` with the torques as a list of floats (the simulation's hot path).
+
+        A scalar loop over the wheels with ``math``: on 8 wheels this is several times
+        faster than the same arithmetic as numpy calls on 8-element arrays."""
         if self._slow_k >= TERRAIN_EVERY or dt != self._dt:
             if dt != self._dt:
                 self._set_dt(dt)
             self._sample_slow(dt)
         self._slow_k += 1
         vx, vy, r = self.vx, self.vy, self.r
-        om = self.omega
-        self._road += self._droad
-        rz = np.maximum(self._road - self._qq @ self._kcg, 0.0)
-        if self._sens == 0.0:
-            rad, dt_rad, j_over_r = self.r0, self._dt_r0, self._j_over_r0
-        else:
-            rad = self._radius(rz)
-            dt_rad, j_over_r = rad * dt, self.j / rad
-        uw = np.array((vx, vy, r)) @ self._wheel_m
-        u = uw[:self.n]
-        vt = om * rad
-        if self._forward:
-            # every contact point moves forward faster than v_eps and no wheel can turn
-            # backwards faster than that within one terrain period: max(|ωr|, |u|) = max(ωr, u)
-            inv_den = 1.0 / np.maximum(vt, u)
-        else:
-            inv_den = 1.0 / np.maximum(np.maximum(np.abs(vt), np.abs(u)), V_EPS_MPS)
-        slip = (vt - u) * inv_den
-        # Magic Formula (the core.tire formula, inlined so F and its slope share the work)
-        d = self._mu * rz
-        x = self._b_mf * slip
-        phi = x - self._e_mf * (x - np.arctan(x))
-        cat = self._c_mf * np.arctan(phi)
-        f0 = d * np.sin(cat)
-        # dF/dω for the implicit step, without the factor (1 − E + E/(1 + x²)) ≤ 1: a
-        # slightly stiffer Jacobian, i.e. it errs on the stable (over-damped) side.
-        kw = np.maximum(d * np.cos(cat), 0.0) * (self._bc / (phi * phi + 1.0)) * (rad * inv_den)
-        torque = np.asarray(wheel_torque_nm, dtype=float)
+        q0, q1, q2, qd0, qd1, qd2 = self._qq
+        sens, mean_static = self._sens, self._mean_static_n
+        forward, roll_full = self._forward, self._roll_full
+        atan, sin, cos, tanh, sqrt = math.atan, math.sin, math.cos, math.tanh, math.sqrt
+        road = self._road
+        sum_fw = sum_kj = 0.0
+        # per wheel: slip, rz, roll, rad, f0, kw, g, a_w, d, u, w, bc
+        st: list[tuple[float, ...]] = []
+        for i, ((k, ka, kb, c, ca, cb, _a, _b), (mu, froll, bb, cc, ee, bc),
+                (uvx, uvy, ur, wvx, wvy, wr, *_f), om, t, j, r0) in enumerate(zip(
+                self._susp, self._surf_w, self._geo, self._om, torque, self._j_list,
+                self._r0_list, strict=True)):
+            rd = road[i] + self._droad[i]
+            road[i] = rd
+            rz = rd - (q0 * k + q1 * ka + q2 * kb + qd0 * c + qd1 * ca + qd2 * cb)
+            if rz < 0.0:
+                rz = 0.0
+            rad = r0 if sens == 0.0 else r0 - sens * (rz - mean_static)
+            dt_rad = rad * dt
+            u = vx * uvx + vy * uvy + r * ur
+            w = vx * wvx + vy * wvy + r * wr
+            vt = om * rad
+            if forward:
+                # every contact point moves forward faster than v_eps and no wheel can turn
+                # backwards that fast within one terrain period: max(|ωr|, |u|) = max(ωr, u)
+                inv_den = 1.0 / (vt if vt > u else u)
+            else:
+                inv_den = 1.0 / max(abs(vt), abs(u), V_EPS_MPS)
+            slip = (vt - u) * inv_den
+            # Magic Formula (the core.tire formula, inlined so F and its slope share work)
+            d = mu * rz
+            x = bb * slip
+            phi = x - ee * (x - atan(x))
+            cat = cc * atan(phi)
+            f0 = d * sin(cat)
+            # dF/dω for the implicit step, without the factor (1 − E + E/(1 + x²)) ≤ 1: a
+            # slightly stiffer Jacobian, i.e. it errs on the stable (over-damped) side.
+            dc = d * cos(cat)
+            kw = (dc if dc > 0.0 else 0.0) * (bc / (phi * phi + 1.0)) * (rad * inv_den)
+            g = 1.0 / (j + dt_rad * kw)
+            a_w = t * dt - dt_rad * f0
+            kwg = kw * g
+            roll = froll * rz if roll_full else (froll * rz) * tanh(u * _INV_V_ROLL)
+            sum_fw += (f0 + kwg * a_w) - roll
+            sum_kj += kwg * (j / rad)
+            st.append((slip, rz, roll, rad, f0, kw, g, a_w, d, u, w, bc))
         # Wheels and chassis implicitly together (linearised): F_i = f0 + kw (Δω_i − Δu/r_i),
         # J Δω_i = dt (T_i − r_i F_i), m Δu = dt (Σ F_i − rest).  Eliminating Δω_i gives
         # F_i = F_i^w − kw J Δu / (r D_i), D_i = J + dt r kw, and a scalar equation for Δu.
         # Without the chassis term the tyre would see the new ω against the old speed: a
         # one-step lag that biases the slip by ~10 % while accelerating.
-        g = 1.0 / (self.j + dt_rad * kw)
-        a_w = torque * dt - dt_rad * f0
-        kwg = kw * g
-        f_w = f0 + kwg * a_w
-        if self._roll_full:
-            roll = self._froll * rz
-        else:
-            roll = (self._froll * rz) * np.tanh(u * (1.0 / V_ROLL_MPS))
+        m = self.m
         sin_g = self._sin_g
         drag = self.drag_k * vx * abs(vx)
-        rest = drag + self._weight * sin_g - self.m * vy * r
-        du = dt * (float((f_w - roll) @ self._ones) - rest) / (
-            self.m + dt * float(kwg @ j_over_r))
-        d_om = (a_w + (dt * du) * kw) * g
-        om_new = om + d_om
-        fl = f0 + kw * (d_om - du / rad)
-        # side force inside the friction ellipse, cornering stiffness B C F_y,max
-        fy_max = np.sqrt(np.maximum((d - fl) * (d + fl), 0.0))
-        # fs is minus the side force (it opposes w); _force_m accounts for the sign
-        fs = fy_max * np.tanh(self._bc * uw[self.n:] / np.maximum(np.abs(u), V_LAT_FLOOR_MPS))
-        fl_ch = fl - roll
-        fx, fy, mz = (self._force_m @ np.concatenate((fl_ch, fs))).tolist()
-        m = self.m
+        rest = drag + self._weight * sin_g - m * vy * r
+        du = dt * (sum_fw - rest) / (m + dt * sum_kj)
+        dudt = dt * du
+        fx = fy = mz = 0.0
+        d_oms: list[float] = []
+        fls: list[float] = []
+        fss: list[float] = []
+        for (_s, _rz, roll, rad, f0, kw, g, a_w, d, u, w, bc), geo in zip(st, self._geo,
+                                                                           strict=True):
+            d_om = (a_w + dudt * kw) * g
+            fl = f0 + kw * (d_om - du / rad)
+            # side force inside the friction ellipse, cornering stiffness B C F_y,max
+            e2 = (d - fl) * (d + fl)
+            au = abs(u)
+            # fs is minus the side force (it opposes w); the force rows account for the sign
+            fs = (sqrt(e2) if e2 > 0.0 else 0.0) * tanh(
+                bc * w / (au if au > V_LAT_FLOOR_MPS else V_LAT_FLOOR_MPS))
+            fl_ch = fl - roll
+            fx += geo[6] * fl_ch + geo[7] * fs
+            fy += geo[8] * fl_ch + geo[9] * fs
+            mz += geo[10] * fl_ch + geo[11] * fs
+            d_oms.append(d_om)
+            fls.append(fl)
+            fss.append(fs)
         ax_body = (fx - drag - self._weight * sin_g) / m
         vx_new = vx + dt * (ax_body + vy * r)
         vy_new = vy + dt * (fy / m - vx * r)
         r_new = r + dt * mz / self.iz
         vx_m, vy_m, r_m = 0.5 * (vx + vx_new), 0.5 * (vy + vy_new), 0.5 * (r + r_new)
-        om_m = om + 0.5 * d_om
-        uw_m = np.array((vx_m, vy_m, r_m)) @ self._wheel_m
-        u_m = uw_m[:self.n]
-        p_dt = torque * om_m * dt
-        bk = self.books
         # slip: F (ω r − u); lateral: −F_y w (fs is −F_y); rolling: R u
-        bk.slip_j += float(fl @ (rad * om_m - u_m)) * dt
-        bk.lat_slip_j += float(fs @ uw_m[self.n:]) * dt
-        bk.rolling_j += float(roll @ u_m) * dt
+        e_slip = e_lat = e_roll = 0.0
+        g0 = g1 = g2 = 0.0
+        om_new: list[float] = []
+        om_mid: list[float] = []
+        wp, wa = self._wheel_pos, self._wheel_all
+        for i, ((_s, rz, roll, rad, *_r), geo, susp, om, d_om, fl, fs, t) in enumerate(zip(
+                st, self._geo, self._susp, self._om, d_oms, fls, fss, torque, strict=True)):
+            om_m = om + 0.5 * d_om
+            om_new.append(om + d_om)
+            om_mid.append(om_m)
+            u_m = vx_m * geo[0] + vy_m * geo[1] + r_m * geo[2]
+            w_m = vx_m * geo[3] + vy_m * geo[4] + r_m * geo[5]
+            e_slip += fl * (rad * om_m - u_m)
+            e_lat += fs * w_m
+            e_roll += roll * u_m
+            p_dt = t * om_m * dt
+            if p_dt > 0.0:
+                wp[i] += p_dt
+            wa[i] += p_dt
+            g0 += rz
+            g1 += rz * susp[6]
+            g2 += rz * susp[7]
+        bk = self.books
+        bk.slip_j += e_slip * dt
+        bk.lat_slip_j += e_lat * dt
+        bk.rolling_j += e_roll * dt
         bk.drag_j += drag * vx_m * dt
-        self._wheel_pos += np.maximum(p_dt, 0.0)
-        self._wheel_all += p_dt
         # suspension: semi-implicit Euler on heave, pitch, roll (G @ R_z = Σ R, Σ R a, Σ R b)
-        gen = self._g @ rz + np.array((-self._weight_cos, self.h * fx, self.h * fy))
-        qd = self._qq[3:]
-        qd += gen * self._inv_inertia_dt
-        self._qq[:3] += qd * dt
+        ii = self._inv_inertia_dt
+        qd0 += (g0 - self._weight_cos) * ii[0]
+        qd1 += (g1 + self.h * fx) * ii[1]
+        qd2 += (g2 + self.h * fy) * ii[2]
+        self._qq = [q0 + qd0 * dt, q1 + qd1 * dt, q2 + qd2 * dt, qd0, qd1, qd2]
         # chassis pose along the path
         self.s_m += vx_m * dt
         self.elev_m += sin_g * vx_m * dt
@@ -342,36 +399,55 @@ class Plant:
         self.y_m += vy_m * dt
         self.vx, self.vy, self.r = vx_new, vy_new, r_new
         self.ax, self.ay = ax_body, fy / m
-        self.omega = om_new
-        self.omega_mid = om_m
+        self._om = om_new
+        self._om_mid = om_mid
         self.t_s += dt
-        self.wheel_torque_nm = torque
-        self._last = (slip, fl, fs, rz, roll, rad, self._mu)
+        self._torque = torque
+        self._last = ([x[0] for x in st], fls, fss, [x[1] for x in st], [x[2] for x in st],
+                      [x[3] for x in st] if sens != 0.0 else self.r0, self._mu)
+        self._forces = None
 
     def _set_dt(self, dt: float) -> None:
         self._dt = dt
-        self._inv_inertia_dt = self._inv_inertia * dt
-        self._dt_r0 = self.r0 * dt
-        self._j_over_r0 = self.j / self.r0
+        self._inv_inertia_dt = tuple(x * dt for x in self._inv_inertia)
+
+    @property
+    def omega(self) -> FloatArray:
+        """Wheel angular speeds, rad/s (a copy)."""
+        return np.array(self._om)
+
+    @omega.setter
+    def omega(self, value: FloatArray) -> None:
+        self._om = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def omega_mid(self) -> FloatArray:
+        """Mid-step wheel speeds of the last step, rad/s (a copy)."""
+        return np.array(self._om_mid)
+
+    @property
+    def wheel_torque_nm(self) -> FloatArray:
+        """Wheel torques of the last step, N·m (a copy)."""
+        return np.array(self._torque, dtype=float)
 
     @property
     def q(self) -> FloatArray:
         """Heave (m, up), pitch (rad, nose up), roll (rad, left up) of the chassis."""
-        return np.asarray(self._qq[:3].copy(), dtype=float)
+        return np.array(self._qq[:3])
 
     @property
     def qd(self) -> FloatArray:
-        return np.asarray(self._qq[3:].copy(), dtype=float)
+        return np.array(self._qq[3:])
 
     @property
     def wheel_pos_j(self) -> FloatArray:
         """Per wheel ∫max(T ω, 0) dt, J (power flowing into the wheel)."""
-        return np.asarray(self._wheel_pos.copy(), dtype=float)
+        return np.array(self._wheel_pos)
 
     @property
     def wheel_neg_j(self) -> FloatArray:
         """Per wheel ∫min(T ω, 0) dt, J (power flowing back from the wheel, ≤ 0)."""
-        return np.asarray(self._wheel_all - self._wheel_pos, dtype=float)
+        return np.array(self._wheel_all) - np.array(self._wheel_pos)
 
     def _wheel_matrix(self) -> FloatArray:
         """(3, 2n): [vx, vy, r] → [u (wheel-frame longitudinal), w (lateral)] per wheel."""
@@ -393,9 +469,12 @@ class Plant:
 
     @property
     def forces(self) -> WheelForces:
-        """Per-wheel tyre quantities of the last step."""
-        slip, fl, fs_neg, rz, roll, rad, mu = self._last
-        return WheelForces(slip, fl, -fs_neg, rz, roll, rad, mu)
+        """Per-wheel tyre quantities of the last step (arrays, built once per step)."""
+        if self._forces is None:
+            slip, fl, fs_neg, rz, roll, rad, mu = (np.array(x, dtype=float)
+                                                   for x in self._last)
+            self._forces = WheelForces(slip, fl, -fs_neg, rz, roll, rad, mu)
+        return self._forces
 
     # ------------------------------------------------------------------ energy
     def wheel_input_j(self) -> float:
