@@ -26,21 +26,15 @@ from sensor_msgs.msg import Imu
 from msg_adapters.can_codec import DrivelineCodec
 from msg_adapters.ros_outputs import time_msg
 
-from ..core.efficiency import mobility_indices
 from ..core.types import SensorFrame
-from ..core.vehicle import GRAVITY_MPS2
 from ..io.can_bus import CanBus, CanBusConfig
 from ..io.drive_sim import DriveSimSettings, DriveSimulator
 from ..sim.driver import Driver
-from ..sim.runner import RunRecord
+from ..sim.runner import CycleRecorder, RunRecord
 from ..sim.scenario import Scenario
 from ..sim.simulation import Simulation
 from . import topics
 from .qos import demand_qos, sensor_qos
-
-_SCALARS = ("t", "v", "vt", "ad", "r", "s", "px", "pmu", "src", "win", "br", "int", "sl",
-            "rl", "dr", "ke", "pe")
-_WHEEL = ("T", "w", "slip", "fx", "rz", "mu")
 
 
 @dataclass
@@ -78,9 +72,7 @@ class DemoPlant:
                                                  demand_qos())
         self._imu_pub = node.create_publisher(Imu, topics.IMU, sensor_qos())
         self._odom_pub = node.create_publisher(Odometry, topics.ODOM, sensor_qos())
-        n = self.vehicle.n_wheels
-        self._rec = {k: np.zeros(self.n_cycles) for k in _SCALARS}
-        self._wheel = {k: np.zeros((self.n_cycles, n)) for k in _WHEEL}
+        self._recorder = CycleRecorder(self.n_cycles, self.vehicle.n_wheels)
         self.cycles_done = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="wpm-demo-plant", daemon=True)
@@ -165,39 +157,10 @@ class DemoPlant:
 
     # -- recording (as sim.runner.run does per control period) -------------------------------
     def _record(self, k: int, t: float, accel_demand: float) -> None:
-        v, sim = self.vehicle, self.sim
-        tr, e = sim.truth(), sim.energy()
-        resist = float(np.sum(sim.plant.forces.rolling_resistance_n)) + v.mass_kg \
-            * GRAVITY_MPS2 * np.sin(tr.grade_rad) + sim.plant.drag_k * tr.speed_mps \
-            * abs(tr.speed_mps)
-        mob = mobility_indices(resist, tr.normal_load_n, tr.friction,
-                               np.where(v.driven, v.max_torque_nm, 0.0), tr.rolling_radius_m)
-        r = self._rec
-        for key, val in (("t", tr.t_s), ("v", tr.speed_mps),
-                         ("vt", self.driver.target_speed_mps(t)), ("ad", accel_demand),
-                         ("r", tr.yaw_rate_radps), ("s", tr.distance_m), ("px", mob.p_x),
-                         ("pmu", mob.p_mu), ("src", e.source_j), ("win", e.wheel_input_j),
-                         ("br", e.driveline_branch_loss_j), ("int", e.driveline_internal_j),
-                         ("sl", e.slip_loss_j + e.lateral_slip_loss_j),
-                         ("rl", e.rolling_loss_j), ("dr", e.drag_loss_j), ("ke", e.kinetic_j),
-                         ("pe", e.potential_j)):
-            r[key][k] = val
-        for key, arr in (("T", tr.wheel_torque_nm), ("w", tr.wheel_speed_radps),
-                         ("slip", tr.slip), ("fx", tr.force_long_n), ("rz", tr.normal_load_n),
-                         ("mu", tr.friction)):
-            self._wheel[key][k] = arr
+        self._recorder.record(k, self.sim, self.vehicle, self.driver.target_speed_mps(t),
+                              accel_demand)
 
     def record(self, label: str) -> RunRecord:
         """The run so far as a RunRecord (for sim.metrics and sim.report)."""
-        m = max(self.cycles_done, 1)
-        r = {k: a[:m] for k, a in self._rec.items()}
-        w = {k: a[:m] for k, a in self._wheel.items()}
-        return RunRecord(
-            scenario=self.scenario.name, driveline=label, t_s=r["t"], speed_mps=r["v"],
-            target_speed_mps=r["vt"], accel_demand_mps2=r["ad"], yaw_rate_radps=r["r"],
-            distance_m=r["s"], wheel_torque_nm=w["T"], wheel_speed_radps=w["w"],
-            slip=w["slip"], force_long_n=w["fx"], normal_load_n=w["rz"], friction=w["mu"],
-            p_x=r["px"], p_mu=r["pmu"], source_j=r["src"], wheel_input_j=r["win"],
-            branch_loss_j=r["br"], internal_loss_j=r["int"], slip_loss_j=r["sl"],
-            rolling_loss_j=r["rl"], drag_loss_j=r["dr"], kinetic_j=r["ke"],
-            potential_j=r["pe"], final=self.sim.energy(), wall_time_s=self.wall_time_s)
+        return self._recorder.run_record(self.scenario.name, label, self.cycles_done,
+                                         self.sim.energy(), self.wall_time_s)

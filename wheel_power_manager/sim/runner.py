@@ -22,7 +22,7 @@ from ..core.dynamics import required_traction
 from ..core.efficiency import mobility_indices
 from ..core.terrain import TerrainSpec
 from ..core.types import Demand, SensorFrame
-from ..core.vehicle import FloatArray, VehicleParams
+from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
 from ..errors import InputError
 from .driveline import MechanicalConfig
 from .driver import Driver
@@ -199,10 +199,7 @@ def run(scenario: Scenario, driveline: str = "optimal", *, duration_s: float | N
     period = 1.0 / scenario.control_rate_hz
     n_cycles = round(dur / period)
     n = v.n_wheels
-    rec = {k: np.zeros(n_cycles) for k in (
-        "t", "v", "vt", "ad", "r", "s", "px", "pmu", "src", "win", "br", "int", "sl", "rl",
-        "dr", "ke", "pe")}
-    wheel = {k: np.zeros((n_cycles, n)) for k in ("T", "w", "slip", "fx", "rz", "mu")}
+    recorder = CycleRecorder(n_cycles, n)
     frame = sim.sensors.measure(sim.truth())
     every = max(1, round(1.0 / period))
     for k in range(n_cycles):
@@ -215,36 +212,62 @@ def run(scenario: Scenario, driveline: str = "optimal", *, duration_s: float | N
         else:
             assert engine is not None
             frame = sim.advance_engine(engine.step(demand), period)
-        tr = sim.truth()
-        e = sim.energy()
-        resist = float(np.sum(sim.plant.forces.rolling_resistance_n)) + v.mass_kg * 9.80665 \
-            * np.sin(tr.grade_rad) + sim.plant.drag_k * tr.speed_mps * abs(tr.speed_mps)
-        mob = mobility_indices(resist, tr.normal_load_n, tr.friction,
-                               np.where(v.driven, v.max_torque_nm, 0.0), tr.rolling_radius_m)
-        for key, val in (("t", tr.t_s), ("v", tr.speed_mps),
-                         ("vt", driver.target_speed_mps(t)), ("ad", demand.accel_x_mps2),
-                         ("r", tr.yaw_rate_radps), ("s", tr.distance_m), ("px", mob.p_x),
-                         ("pmu", mob.p_mu), ("src", e.source_j), ("win", e.wheel_input_j),
-                         ("br", e.driveline_branch_loss_j), ("int", e.driveline_internal_j),
-                         ("sl", e.slip_loss_j + e.lateral_slip_loss_j),
-                         ("rl", e.rolling_loss_j), ("dr", e.drag_loss_j), ("ke", e.kinetic_j),
-                         ("pe", e.potential_j)):
-            rec[key][k] = val
-        for key, arr in (("T", tr.wheel_torque_nm), ("w", tr.wheel_speed_radps),
-                         ("slip", tr.slip), ("fx", tr.force_long_n), ("rz", tr.normal_load_n),
-                         ("mu", tr.friction)):
-            wheel[key][k] = arr
+        recorder.record(k, sim, v, driver.target_speed_mps(t), demand.accel_x_mps2)
         if progress is not None and (k + 1) % every == 0:
             progress((k + 1) / n_cycles)
     label = driveline if driveline != "standard" else f"standard({sim.mechanical.config.label})" \
         if sim.mechanical is not None else driveline
-    return RunRecord(
-        scenario=scenario.name, driveline=label, t_s=rec["t"], speed_mps=rec["v"],
-        target_speed_mps=rec["vt"], accel_demand_mps2=rec["ad"], yaw_rate_radps=rec["r"],
-        distance_m=rec["s"], wheel_torque_nm=wheel["T"], wheel_speed_radps=wheel["w"],
-        slip=wheel["slip"], force_long_n=wheel["fx"], normal_load_n=wheel["rz"],
-        friction=wheel["mu"], p_x=rec["px"], p_mu=rec["pmu"], source_j=rec["src"],
-        wheel_input_j=rec["win"], branch_loss_j=rec["br"], internal_loss_j=rec["int"],
-        slip_loss_j=rec["sl"], rolling_loss_j=rec["rl"], drag_loss_j=rec["dr"],
-        kinetic_j=rec["ke"], potential_j=rec["pe"], final=sim.energy(),
-        wall_time_s=(wall_clock() - t0) if wall_clock is not None else float("nan"))
+    return recorder.run_record(scenario.name, label, n_cycles, sim.energy(),
+                               (wall_clock() - t0) if wall_clock is not None else float("nan"))
+
+
+class CycleRecorder:
+    """One row per control period of what a run did (truth, energy books, mobility), shared
+    by :func:`run` and the ROS demo's plant so both produce the same :class:`RunRecord`."""
+
+    SCALARS = ("t", "v", "vt", "ad", "r", "s", "px", "pmu", "src", "win", "br", "int", "sl",
+               "rl", "dr", "ke", "pe")
+    WHEEL = ("T", "w", "slip", "fx", "rz", "mu")
+
+    def __init__(self, n_cycles: int, n_wheels: int) -> None:
+        self._rec = {k: np.zeros(n_cycles) for k in self.SCALARS}
+        self._wheel = {k: np.zeros((n_cycles, n_wheels)) for k in self.WHEEL}
+
+    def record(self, k: int, sim: Simulation, v: VehicleParams, target_speed_mps: float,
+               accel_demand_mps2: float) -> None:
+        """Row ``k`` from the simulation's state now."""
+        tr, e = sim.truth(), sim.energy()
+        resist = float(np.sum(sim.plant.forces.rolling_resistance_n)) + v.mass_kg \
+            * GRAVITY_MPS2 * np.sin(tr.grade_rad) + sim.plant.drag_k * tr.speed_mps \
+            * abs(tr.speed_mps)
+        mob = mobility_indices(resist, tr.normal_load_n, tr.friction,
+                               np.where(v.driven, v.max_torque_nm, 0.0), tr.rolling_radius_m)
+        for key, val in (("t", tr.t_s), ("v", tr.speed_mps), ("vt", target_speed_mps),
+                         ("ad", accel_demand_mps2), ("r", tr.yaw_rate_radps),
+                         ("s", tr.distance_m), ("px", mob.p_x), ("pmu", mob.p_mu),
+                         ("src", e.source_j), ("win", e.wheel_input_j),
+                         ("br", e.driveline_branch_loss_j), ("int", e.driveline_internal_j),
+                         ("sl", e.slip_loss_j + e.lateral_slip_loss_j),
+                         ("rl", e.rolling_loss_j), ("dr", e.drag_loss_j), ("ke", e.kinetic_j),
+                         ("pe", e.potential_j)):
+            self._rec[key][k] = val
+        for key, arr in (("T", tr.wheel_torque_nm), ("w", tr.wheel_speed_radps),
+                         ("slip", tr.slip), ("fx", tr.force_long_n), ("rz", tr.normal_load_n),
+                         ("mu", tr.friction)):
+            self._wheel[key][k] = arr
+
+    def run_record(self, scenario: str, label: str, n_done: int, final: EnergyLedger,
+                   wall_time_s: float) -> RunRecord:
+        """The first ``n_done`` rows (at least one) as a :class:`RunRecord`."""
+        m = max(n_done, 1)
+        r = {k: a[:m] for k, a in self._rec.items()}
+        w = {k: a[:m] for k, a in self._wheel.items()}
+        return RunRecord(
+            scenario=scenario, driveline=label, t_s=r["t"], speed_mps=r["v"],
+            target_speed_mps=r["vt"], accel_demand_mps2=r["ad"], yaw_rate_radps=r["r"],
+            distance_m=r["s"], wheel_torque_nm=w["T"], wheel_speed_radps=w["w"],
+            slip=w["slip"], force_long_n=w["fx"], normal_load_n=w["rz"], friction=w["mu"],
+            p_x=r["px"], p_mu=r["pmu"], source_j=r["src"], wheel_input_j=r["win"],
+            branch_loss_j=r["br"], internal_loss_j=r["int"], slip_loss_j=r["sl"],
+            rolling_loss_j=r["rl"], drag_loss_j=r["dr"], kinetic_j=r["ke"],
+            potential_j=r["pe"], final=final, wall_time_s=wall_time_s)
