@@ -42,3 +42,4 @@ def test_schmidt_update_equals_filterpy_update_with_the_consider_row_zeroed() ->
             assert mine.x[IDX_SCALE] == x0[IDX_SCALE]  # a consider state does not move
             np.testing.assert_allclose(mine.y, ref.y, rtol=0.0, atol=1e-12)
             np.testing.assert_allclose(mine.S, ref.S, rtol=0.0, atol=1e-12)
+

@@ -47,7 +47,7 @@ class SafetyGate:
         self.settings = settings or GateSettings()
         self._n = vehicle.n_wheels
         self._max_power_w = np.array(vehicle.max_power_w, dtype=float)
-        self._max_power_list = self._max_power_w.tolist()
+        self._max_power_list: list[float] = self._max_power_w.tolist()
         self.set_limits(np.array(vehicle.min_torque_nm, dtype=float),
                         np.array(vehicle.max_torque_nm, dtype=float))
         self._last = np.zeros(self._n)
@@ -87,7 +87,7 @@ class SafetyGate:
         if p.shape != (self._n,) or not np.all(np.isfinite(p)) or np.any(p <= 0.0):
             raise InputError(f"power limits need {self._n} finite values > 0")
         self._max_power_w = p.copy()
-        self._max_power_list: list[float] = p.tolist()
+        self._max_power_list = p.tolist()
 
     @property
     def max_power_w(self) -> FloatArray:

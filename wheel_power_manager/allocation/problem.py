@@ -73,6 +73,13 @@ def build_problem(vehicle: VehicleParams, *, speed_mps: float, required_force_n:
     )
 
 
+def _shape(value: ArrayLike) -> tuple[int, ...]:
+    # ``np.shape`` is a Python-level wrapper; an array's own attribute costs nothing.
+    if isinstance(value, np.ndarray):
+        return tuple(value.shape)
+    return tuple(np.shape(value))
+
+
 def check_structure(problem: AllocationProblem) -> int:
     """Raise InputError unless every per-wheel array is 1-D with the same, non-zero length.
     Returns the number of wheels."""
@@ -82,12 +89,12 @@ def check_structure(problem: AllocationProblem) -> int:
                          f"{loads.shape}")
     n = int(loads.shape[0])
     for name in _PER_WHEEL:
-        shape = np.shape(getattr(problem, name))
+        shape = _shape(getattr(problem, name))
         if shape != (n,):
             raise InputError(f"{name}: expected {n} values (one per wheel), got shape {shape}")
     for name in _OPTIONAL_PER_WHEEL:
         value = getattr(problem, name)
-        if value is not None and np.shape(value) != (n,):
+        if value is not None and _shape(value) != (n,):
             raise InputError(f"{name}: expected {n} values (one per wheel), got shape "
                              f"{np.shape(value)}")
     return n

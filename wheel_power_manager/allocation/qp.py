@@ -140,7 +140,11 @@ class OptimalAllocator:
         tyres = tyres_of(problem)
         peak = tyres.peak_n * (1.0 - s.peak_margin)
         grip = peak > 0.0
-        f_ref = float(peak[grip].mean()) if grip.any() else 1.0
+        n_grip = int(np.count_nonzero(grip))
+        if n_grip == n:
+            f_ref = float(peak.sum()) / n  # = peak.mean(), without its Python wrapper
+        else:
+            f_ref = float(peak[grip].mean()) if n_grip else 1.0
         f_ref = max(f_ref, 1.0)
         eta_p = np.asarray(problem.efficiency_positive, dtype=float)
         eta_n = np.asarray(problem.efficiency_negative, dtype=float)
@@ -151,7 +155,7 @@ class OptimalAllocator:
         model = CycleLossModel(tyres, eta_p, eta_n)
         warm = self._warm if self._last_force is not None else None
         self._warm = None
-        ev0 = model.evaluate(f0, None if warm is None else model.guess(warm[1], warm[0], f0))
+        ev0 = model.evaluate(f0) if warm is None else model.evaluate_near(warm[1], warm[0], f0)
         solve_us = 0.0
         iterations = 0
         osqp_iters = 0
@@ -167,7 +171,7 @@ class OptimalAllocator:
             h_p, h_m = self._curvatures(ev0, f_ref)
             p0 = np.maximum(f0, 0.0) / f_ref
             m0 = np.maximum(-f0, 0.0) / f_ref
-            h_yaw = s.yaw_weight * 0.5 * float(h_p.mean() + h_m.mean())
+            h_yaw = s.yaw_weight * 0.5 * (float(h_p.sum()) / n + float(h_m.sum()) / n)
             px = np.concatenate((h_p, h_m, (1.0, h_yaw)))
             q = np.concatenate((ev0.pos_grad - h_p * p0, ev0.neg_grad - h_m * m0, (0.0, 0.0)))
             lo_l, hi_l = self._row_bounds(problem, bounds, target, f_ref, y_ref)
@@ -207,7 +211,7 @@ class OptimalAllocator:
                     f1, ev1 = f0, ev0
                     note += "; kept the last finished point"
                     break
-            ev1 = model.evaluate(f1, model.guess(ev0, f0, f1))
+            ev1 = model.evaluate_near(ev0, f0, f1)
             gap = self._gap_estimate(ev0, ev1, f0, f1, bounds, f_ref, h_p, h_m)
             loss1 = float((ev1.pos_value_w + ev1.neg_value_w).sum()) / f_ref
             # Bounds re-linearised at the new point: the next QP's, and the final check's.
@@ -274,7 +278,7 @@ class OptimalAllocator:
 
     def _update_yaw_row(self, y_m: FloatArray) -> None:
         y = np.asarray(y_m, dtype=float)
-        if self._y_cached is not None and np.array_equal(y, self._y_cached):
+        if self._y_cached is not None and bool((y == self._y_cached).all()):
             return
         y_ref = max(float(np.max(np.abs(y))), 0.1)
         self._Ax[self._y_idx_p] = y / y_ref
@@ -314,8 +318,13 @@ class OptimalAllocator:
         return None
 
     def _within(self, force: FloatArray, bounds: ForceBounds) -> bool:
-        tol = 1e-9 * (1.0 + np.abs(bounds.upper_n) + np.abs(bounds.lower_n))
-        return bool(((force <= bounds.upper_n + tol) & (force >= bounds.lower_n - tol)).all())
+        # Per wheel on Python floats (three calls a cycle; NaN compares False: not within).
+        for f, lo, hi in zip(force.tolist(), bounds.lower_n.tolist(), bounds.upper_n.tolist(),
+                             strict=True):
+            tol = 1e-9 * (1.0 + abs(hi) + abs(lo))
+            if not (f <= hi + tol and f >= lo - tol):
+                return False
+        return True
 
     def _check_residuals(self, force: FloatArray, bounds: ForceBounds, target: float) -> str | None:
         s = self._s
@@ -334,23 +343,36 @@ class OptimalAllocator:
                       h_m: FloatArray) -> float:
         """Loss gap (scaled) of ``f1`` estimated from the mismatch between the true gradient
         and the model's gradient at ``f1``: Σ Δg² / (2 h) over the wheels off their bounds."""
-        pos = f1 >= 0.0
-        a1 = np.abs(f1) / f_ref
-        a0 = np.where(pos, np.maximum(f0, 0.0), np.maximum(-f0, 0.0)) / f_ref
-        g_model = np.where(pos, ev0.pos_grad + h_p * (a1 - a0), ev0.neg_grad + h_m * (a1 - a0))
-        g_true = np.where(pos, ev1.pos_grad, ev1.neg_grad)
-        h_true = np.maximum(np.where(pos, ev1.pos_curv, ev1.neg_curv) * f_ref, 1e-6)
-        span = np.maximum(bounds.upper_n - bounds.lower_n, 1e-9)
-        at_lo = (f1 - bounds.lower_n) <= 1e-6 * span
-        at_hi = (bounds.upper_n - f1) <= 1e-6 * span
-        dg = g_true - g_model  # in the direction of |F|
-        # d|F| = ±dF: a wheel held on a bound counts when the true slope would pull it off.
-        sign = np.where(pos, 1.0, -1.0)
-        pulls_up = sign * dg < 0.0
-        counts = ~(at_lo | at_hi) | (at_hi & ~pulls_up) | (at_lo & pulls_up)
-        counts &= span > 1e-9 * f_ref
-        dg = np.where(counts, dg, 0.0)
-        return float((dg * dg / (2.0 * h_true)).sum())
+        # One wheel at a time on Python floats: a scalar result from a dozen short arrays,
+        # where the numpy form costs thirty calls.
+        total = 0.0
+        for (f0_i, f1_i, lo, hi, pg0, ng0, pg1, ng1, pc1, nc1, hp, hm) in zip(
+                f0.tolist(), f1.tolist(), bounds.lower_n.tolist(), bounds.upper_n.tolist(),
+                ev0.pos_grad.tolist(), ev0.neg_grad.tolist(), ev1.pos_grad.tolist(),
+                ev1.neg_grad.tolist(), ev1.pos_curv.tolist(), ev1.neg_curv.tolist(),
+                h_p.tolist(), h_m.tolist(), strict=True):
+            pos = f1_i >= 0.0
+            a1 = abs(f1_i) / f_ref
+            a0 = (max(f0_i, 0.0) if pos else max(-f0_i, 0.0)) / f_ref
+            if pos:
+                g_model = pg0 + hp * (a1 - a0)
+                g_true = pg1
+                h_true = max(pc1 * f_ref, 1e-6)
+            else:
+                g_model = ng0 + hm * (a1 - a0)
+                g_true = ng1
+                h_true = max(nc1 * f_ref, 1e-6)
+            span = max(hi - lo, 1e-9)
+            at_lo = (f1_i - lo) <= 1e-6 * span
+            at_hi = (hi - f1_i) <= 1e-6 * span
+            dg = g_true - g_model  # in the direction of |F|
+            # d|F| = ±dF: a wheel held on a bound counts when the true slope would pull it
+            # off.
+            pulls_up = (1.0 if pos else -1.0) * dg < 0.0
+            counts = (not (at_lo or at_hi)) or (at_hi and not pulls_up) or (at_lo and pulls_up)
+            if counts and span > 1e-9 * f_ref:
+                total += dg * dg / (2.0 * h_true)
+        return total
 
 
 def _clip_float(value: float, bounds: ForceBounds) -> float:

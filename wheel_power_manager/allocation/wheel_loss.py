@@ -154,16 +154,50 @@ class CycleLossModel:
     _NEWTON_MAX = 30
 
     def __init__(self, t: TyreArrays, eta_pos: FloatArray, eta_neg: FloatArray) -> None:
+        self._t = t
+        self._eta_pos = eta_pos
+        self._eta_neg = eta_neg
+        self.b = t.b
+        self.c = t.c
+        self.e = t.e
+        # The per-wheel constants of each form are made when that form first runs: a cycle
+        # uses only one of them.
+        self._consts: list[tuple[float, ...]] | None = None
+        self._vector_ready = False
+
+    def _loop_constants(self) -> list[tuple[float, ...]]:
+        """The constants of :meth:`_vector_constants`, per wheel, as Python floats (the
+        same IEEE operations, so the same numbers)."""
+        if self._consts is None:
+            consts: list[tuple[float, ...]] = []
+            for d, b, c, e, ep, en in zip(self._t.peak_n.tolist(), self.b.tolist(),
+                                          self.c.tolist(), self.e.tolist(),
+                                          np.asarray(self._eta_pos, dtype=float).tolist(),
+                                          np.asarray(self._eta_neg, dtype=float).tolist(),
+                                          strict=True):
+                grip = 1.0 if d > 0.0 else 0.0
+                dcb = d * c * b
+                ds0 = grip / max(dcb, _TINY)
+                c1_pos = 1.0 / ep
+                consts.append((grip / max(d, _TINY), b, 1.0 / b, c, 1.0 / c, e, 1.0 - e, dcb,
+                               grip, c1_pos, -en - c1_pos, 1.0 / ep - 1.0, 2.0 * ds0 / ep,
+                               1.0 - en, 2.0 * en * ds0))
+            self._consts = consts
+            return consts
+        return self._consts
+
+    def _vector_constants(self) -> None:
+        if self._vector_ready:
+            return
         # np.where costs several plain ufunc calls on short arrays: selections below are
         # written as arithmetic with boolean masks instead.
+        t = self._t
+        eta_pos, eta_neg = self._eta_pos, self._eta_neg
         d = t.peak_n
         self.grip = d > 0.0
         self.inv_d = self.grip / np.maximum(d, _TINY)
-        self.b = t.b
         self.inv_b = 1.0 / t.b
-        self.c = t.c
         self.inv_c = 1.0 / t.c
-        self.e = t.e
         self.one_minus_e = 1.0 - t.e
         self.dcb = d * t.c * t.b
         ds0 = self.grip / np.maximum(self.dcb, _TINY)
@@ -173,7 +207,7 @@ class CycleLossModel:
         self.pos_curv0 = 2.0 * ds0 / eta_pos
         self.neg_grad0 = 1.0 - eta_neg
         self.neg_curv0 = 2.0 * eta_neg * ds0
-        self._consts: list[tuple[float, ...]] | None = None
+        self._vector_ready = True
 
     def guess(self, prev: BranchModel, prev_force: FloatArray,
               force: FloatArray) -> FloatArray:
@@ -181,6 +215,21 @@ class CycleLossModel:
         s_next = np.abs(prev.slip) + (np.abs(force) - np.abs(prev_force)) * prev.dslip
         same = (force < 0.0) == (prev_force < 0.0)
         return np.asarray(np.maximum(s_next, 0.0) * self.b * same - (~same), dtype=float)
+
+    def evaluate_near(self, prev: BranchModel, prev_force: FloatArray,
+                      force_n: FloatArray) -> BranchModel:
+        """``evaluate(force_n, guess(prev, prev_force, force_n))``, with the guess made in
+        the same per-wheel pass on the loop path."""
+        if force_n.shape[0] > self.LOOP_MAX_WHEELS:
+            return self._evaluate_vector(force_n, self.guess(prev, prev_force, force_n))
+        guesses: list[float] = []
+        for f, pf, ps, pds, b in zip(force_n.tolist(), prev_force.tolist(), prev.slip.tolist(),
+                                     prev.dslip.tolist(), self.b.tolist(), strict=True):
+            if (f < 0.0) == (pf < 0.0):
+                guesses.append(max(abs(ps) + (abs(f) - abs(pf)) * pds, 0.0) * b)
+            else:
+                guesses.append(-1.0)
+        return self._evaluate_loop(force_n, guesses)
 
     def evaluate(self, force_n: FloatArray, x_guess: FloatArray | None = None) -> BranchModel:
         """Both branches at ``force_n`` (signed, |F| < D); ``x_guess`` < 0 means none.
@@ -195,33 +244,34 @@ class CycleLossModel:
 
     LOOP_MAX_WHEELS = 16
 
-    def _evaluate_loop(self, force_n: FloatArray, x_guess: FloatArray | None) -> BranchModel:
-        if self._consts is None:
-            self._consts = list(zip(
-                self.inv_d.tolist(), self.b.tolist(), self.inv_b.tolist(), self.c.tolist(),
-                self.inv_c.tolist(), self.e.tolist(), self.one_minus_e.tolist(),
-                self.dcb.tolist(), self.grip.astype(float).tolist(), self.c1_pos.tolist(),
-                self.c1_diff.tolist(), self.pos_grad0.tolist(), self.pos_curv0.tolist(),
-                self.neg_grad0.tolist(), self.neg_curv0.tolist(), strict=True))
-        guesses = [-1.0] * force_n.shape[0] if x_guess is None else x_guess.tolist()
+    def _evaluate_loop(self, force_n: FloatArray,
+                       x_guess: FloatArray | list[float] | None) -> BranchModel:
+        consts = self._loop_constants()
+        if x_guess is None:
+            guesses = [-1.0] * force_n.shape[0]
+        else:
+            guesses = x_guess if isinstance(x_guess, list) else x_guess.tolist()
         atan, tan, asin, sqrt = math.atan, math.tan, math.asin, math.sqrt
         newton_max = self._NEWTON_MAX
-        cols: list[list[float]] = [[] for _ in range(12)]
-        (c_slip, c_pv, c_pg, c_pc, c_nv, c_ng, c_nc, c_pp, c_pdp, c_np, c_ndp,
-         c_ds) = cols
+        rows: list[tuple[float, ...]] = []
+        ratio_max = 1.0 - 1e-9
         for f, xg, (inv_d, b, inv_b, c, inv_c, e, one_minus_e, dcb, grip, c1_pos, c1_diff,
-                    pg0, pc0, ng0, nc0) in zip(force_n.tolist(), guesses, self._consts,
+                    pg0, pc0, ng0, nc0) in zip(force_n.tolist(), guesses, consts,
                                                strict=True):
             a = abs(f)
             neg = f < 0.0
-            ratio = min(a * inv_d, 1.0 - 1e-9)
+            ratio = a * inv_d
+            if ratio > ratio_max:  # NaN stays NaN, as with np.minimum
+                ratio = ratio_max
             target = tan(asin(ratio) * inv_c)
             x = xg if xg >= 0.0 else target
             for _ in range(newton_max):
                 one_x2 = 1.0 + x * x
                 dphi = one_minus_e + e / one_x2
                 step = (x - e * (x - atan(x)) - target) / dphi
-                x = max(x - step, 0.0)
+                x = x - step
+                if x < 0.0:
+                    x = 0.0
                 if abs(step) <= 1e-12:
                     break
             one_x2 = 1.0 + x * x
@@ -233,7 +283,7 @@ class CycleLossModel:
             d2theta = (-2.0 * e * x / (one_x2 * one_x2) - 2.0 * target * dphi * dtheta) / one_p2
             df = dcb * cos_ct * dtheta
             d2f = dcb * b * (cos_ct * d2theta - c * ratio * dtheta * dtheta)
-            ds = grip / max(df, _TINY)
+            ds = grip / (_TINY if df < _TINY else df)
             d2s = -d2f * ds * ds * ds
             sgn = -1.0 if neg else 1.0
             sig_s = sgn * s
@@ -247,31 +297,13 @@ class CycleLossModel:
             grad = c1 * dpower - sgn
             curv = c1 * (2.0 * dk + a * d2k)
             power = a * k
-            c_slip.append(sig_s)
-            c_ds.append(ds)
             if neg:
-                c_pv.append(0.0)
-                c_pg.append(pg0)
-                c_pc.append(pc0)
-                c_nv.append(value)
-                c_ng.append(grad)
-                c_nc.append(curv)
-                c_pp.append(0.0)
-                c_pdp.append(1.0)
-                c_np.append(power)
-                c_ndp.append(dpower)
+                rows.append((sig_s, 0.0, pg0, pc0, value, grad, curv, 0.0, 1.0, power, dpower,
+                             ds))
             else:
-                c_pv.append(value)
-                c_pg.append(grad)
-                c_pc.append(curv)
-                c_nv.append(0.0)
-                c_ng.append(ng0)
-                c_nc.append(nc0)
-                c_pp.append(power)
-                c_pdp.append(dpower)
-                c_np.append(0.0)
-                c_ndp.append(1.0)
-        arr = np.array(cols, dtype=float)
+                rows.append((sig_s, value, grad, curv, 0.0, ng0, nc0, power, dpower, 0.0, 1.0,
+                             ds))
+        arr = np.array(list(zip(*rows, strict=True)), dtype=float)
         return BranchModel(slip=arr[0], pos_value_w=arr[1], pos_grad=arr[2], pos_curv=arr[3],
                            neg_value_w=arr[4], neg_grad=arr[5], neg_curv=arr[6],
                            pos_power_n=arr[7], pos_dpower=arr[8], neg_power_n=arr[9],
@@ -279,6 +311,7 @@ class CycleLossModel:
 
     def _evaluate_vector(self, force_n: FloatArray,
                          x_guess: FloatArray | None) -> BranchModel:
+        self._vector_constants()
         a = np.abs(force_n)
         neg = force_n < 0.0
         pos = ~neg

@@ -9,12 +9,14 @@ The same deflections give the body pitch the IMU sees (nose up under acceleratio
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
 
 from ..core.loads import normal_loads_n
 from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
+from ..errors import InputError
 from .settings import EstimatorSettings
 
 _STEP = 0.1  # finite-difference step of the sensitivities (exact for a linear model)
@@ -54,7 +56,11 @@ class LoadEstimator:
         loads = (cos_th * self.static_n + self.d_ax * accel_x_mps2 + self.d_ay * accel_y_mps2
                  + self.d_gs * grade_term_mps2)
         if np.count_nonzero(loads < 0.0):
-            loads = normal_loads_n(self._v, accel_x_mps2, accel_y_mps2, math.asin(sin_th))
+            # Accelerations no wheel set can carry (the body would tip) are garbage in the
+            # filtered inputs, not physics: then the linear answer stays, floored at zero
+            # below, rather than let one bad cycle stop the estimator.
+            with contextlib.suppress(InputError):
+                loads = normal_loads_n(self._v, accel_x_mps2, accel_y_mps2, math.asin(sin_th))
         var = (self.d_ax ** 2 * accel_x_var + self.d_gs ** 2 * grade_term_var
                + (self._s.load_model_rel_std * loads) ** 2 + 1.0)
         if deflection_m is not None:

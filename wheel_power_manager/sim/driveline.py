@@ -81,11 +81,6 @@ class Driveline(Protocol):
     def book(self, omega_mid_radps: FloatArray, dt_s: float) -> None: ...
 
 
-def _wheel_from_branch(tb: FloatArray, omega: FloatArray, eta_pos: FloatArray,
-                       inv_eta_neg: FloatArray) -> FloatArray:
-    return np.asarray(tb * np.where(tb * omega >= 0.0, eta_pos, inv_eta_neg), dtype=float)
-
-
 class MechatronicDriveline:
     """Individually driven wheels: each follows its torque command with a first-order lag
     ``tau_s`` and stays inside its torque and power limits."""
@@ -101,14 +96,23 @@ class MechatronicDriveline:
         self._pmax = vehicle.max_power_w
         self._ep = vehicle.efficiency_positive
         self._en = vehicle.efficiency_negative
+        self._max_l: list[float] = self._max.tolist()
+        self._min_l: list[float] = self._min.tolist()
+        self._pmax_l: list[float] = np.asarray(self._pmax, dtype=float).tolist()
         self.command_nm = np.zeros(n)
-        self.actual_nm = np.zeros(n)
+        self._cmd: list[float] = [0.0] * n
+        self._act: list[float] = [0.0] * n
         self.books = DrivelineBooks()
         self._alpha_dt = -1.0
         self._alpha = 0.0
         self._limit_k = 0
-        self._lo = self._min
-        self._hi = self._max
+        self._lo = self._min_l
+        self._hi = self._max_l
+
+    @property
+    def actual_nm(self) -> FloatArray:
+        """The torques at the wheels after the lag and the limits, N·m (a copy)."""
+        return np.array(self._act)
 
     def set_command(self, torque_nm: FloatArray) -> None:
         """New torque set-points (N·m at the wheel); non-finite entries are taken as 0."""
@@ -117,23 +121,39 @@ class MechatronicDriveline:
             raise InputError(f"torque command has shape {t.shape}, expected "
                              f"{self.command_nm.shape}")
         self.command_nm = np.clip(np.where(np.isfinite(t), t, 0.0), self._min, self._max)
+        self._cmd = self.command_nm.tolist()
         self._limit_k = 0  # new set-point: recompute the power bounds on the next step
 
     def torque(self, omega_radps: FloatArray, dt_s: float) -> FloatArray:
+        return np.array(self.torque_list(np.asarray(omega_radps, dtype=float).tolist(), dt_s))
+
+    def torque_list(self, omega_radps: list[float], dt_s: float) -> list[float]:
+        """:meth:`torque` on lists of floats (the simulation's hot path)."""
         if dt_s != self._alpha_dt:
             self._alpha = float(1.0 - np.exp(-dt_s / self.tau_s))
             self._alpha_dt = dt_s
         # The power limit |T ω| ≤ P_max moves with ω, which changes little in a few ms:
         # refresh the bounds every LIMIT_EVERY steps instead of every step.
         if self._limit_k <= 0:
-            lim = self._pmax / np.maximum(np.abs(omega_radps), 1e-3)
-            self._lo = np.maximum(self._min, -lim)
-            self._hi = np.minimum(self._max, lim)
+            lo, hi = [], []
+            for w, pmax, tmin, tmax in zip(omega_radps, self._pmax_l, self._min_l,
+                                           self._max_l, strict=True):
+                aw = abs(w)
+                lim = pmax / (aw if aw > 1e-3 else 1e-3)
+                lo.append(tmin if tmin > -lim else -lim)
+                hi.append(tmax if tmax < lim else lim)
+            self._lo, self._hi = lo, hi
             self._limit_k = LIMIT_EVERY
         self._limit_k -= 1
-        t = self.actual_nm + self._alpha * (self.command_nm - self.actual_nm)
-        self.actual_nm = np.minimum(np.maximum(t, self._lo), self._hi)
-        return self.actual_nm
+        alpha = self._alpha
+        act = []
+        for a, c, lo_i, hi_i in zip(self._act, self._cmd, self._lo, self._hi, strict=True):
+            t = a + alpha * (c - a)
+            if t < lo_i:
+                t = lo_i
+            act.append(t if t < hi_i else hi_i)
+        self._act = act
+        return act
 
     def book(self, omega_mid_radps: FloatArray, dt_s: float) -> None:
         """Nothing inside: the branch losses follow from the plant's per-wheel energies."""
@@ -160,10 +180,14 @@ class MechanicalConfig:
         return f"{self.interaxle}-axle/{self.interwheel}-wheel"
 
 
-def _bias(dw_abs: FloatArray, max_bias: float) -> FloatArray:
-    ramp = np.minimum(np.maximum((dw_abs - BIAS_DW_LO_RADPS)
-                                 * (1.0 / (BIAS_DW_HI_RADPS - BIAS_DW_LO_RADPS)), 0.0), 1.0)
-    return np.asarray(1.0 + (max_bias - 1.0) * ramp, dtype=float)
+def _bias(dw_abs: float, max_bias: float) -> float:
+    ramp = (dw_abs - BIAS_DW_LO_RADPS) * (1.0 / (BIAS_DW_HI_RADPS - BIAS_DW_LO_RADPS))
+    ramp = 0.0 if ramp < 0.0 else (1.0 if ramp > 1.0 else ramp)
+    return 1.0 + (max_bias - 1.0) * ramp
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 class MechanicalDriveline:
@@ -176,7 +200,8 @@ class MechanicalDriveline:
     behind an open differential takes the engine to its governed speed, not beyond.  The
     shafts have no inertia of their own (a spinning wheel's spin-up is resisted by its own
     inertia and the governor only).  The hot path is written out per
-    unit kind over the arrays of driven axles (left wheels, right wheels).
+    unit kind in Python floats over the driven axles (left wheels, right wheels): on 4
+    axles that is cheaper than numpy calls on 4-element arrays.
     """
 
     def __init__(self, vehicle: VehicleParams, config: MechanicalConfig | None = None) -> None:
@@ -189,15 +214,19 @@ class MechanicalDriveline:
         self._ep = vehicle.efficiency_positive
         self._inv_en = 1.0 / vehicle.efficiency_negative
         self._pmax = float(np.sum(vehicle.max_power_w[vehicle.driven]))
-        self._axle_windup = np.zeros(na)   # per axle, rad relative to the axles' mean
-        self._wheel_windup = np.zeros(na)  # per axle, left relative to the pair's mean
+        self._il_l: list[int] = self._il.tolist()
+        self._ir_l: list[int] = self._ir.tolist()
+        self._ep_l: list[float] = np.asarray(self._ep, dtype=float).tolist()
+        self._inv_en_l: list[float] = np.asarray(self._inv_en, dtype=float).tolist()
+        self._axle_windup = [0.0] * na   # per axle, rad relative to the axles' mean
+        self._wheel_windup = [0.0] * na  # per axle, left relative to the pair's mean
         self._all_driven = na == vehicle.n_axles
         self._r_mean = float(np.mean(vehicle.rolling_radius_m[vehicle.driven]))
         self._governor_radps = GOVERNOR_MIN_RADPS
         self._demand_nm = 0.0
         self.input_nm = 0.0
-        self.branch_nm = np.zeros(vehicle.n_wheels)
-        self.actual_nm = np.zeros(vehicle.n_wheels)
+        self._branch = [0.0] * vehicle.n_wheels
+        self._act = [0.0] * vehicle.n_wheels
         self.books = DrivelineBooks()
 
     def set_input_torque(self, torque_nm: float, vehicle_speed_mps: float = 0.0) -> None:
@@ -206,70 +235,104 @@ class MechanicalDriveline:
         v = abs(vehicle_speed_mps) if np.isfinite(vehicle_speed_mps) else 0.0
         self._governor_radps = max(GOVERNOR_RATIO * v / self._r_mean, GOVERNOR_MIN_RADPS)
 
-    def _axle_split(self, t_in: float, axle_w: FloatArray) -> FloatArray:
+    @property
+    def branch_nm(self) -> FloatArray:
+        """Torques on the driveline side of each wheel's branch, N·m (a copy)."""
+        return np.array(self._branch)
+
+    @property
+    def actual_nm(self) -> FloatArray:
+        """Torques at the wheels, N·m (a copy)."""
+        return np.array(self._act)
+
+    def _axle_split(self, t_in: float, axle_w: list[float]) -> list[float]:
         kind, na = self.config.interaxle, self._na
         if kind == "open":
-            return np.full(na, t_in / na)
-        dev = axle_w - float(axle_w.sum()) / na
-        if kind == "lsd" and float(np.max(np.abs(dev))) <= 0.5 * BIAS_DW_LO_RADPS:
-            return np.full(na, t_in / na)
+            return [t_in / na] * na
+        mean = sum(axle_w) / na
+        dev = [w - mean for w in axle_w]
+        if kind == "lsd" and max(abs(d) for d in dev) <= 0.5 * BIAS_DW_LO_RADPS:
+            return [t_in / na] * na
         if kind == "locked":
-            return (t_in / na) - (LOCK_STIFFNESS_NMPRAD * self._axle_windup
-                                  + LOCK_DAMPING_NMSPRAD * dev)
-        w = _bias(2.0 * np.abs(dev), self.config.max_bias) ** (-0.5 * np.sign(dev * t_in))
-        return np.asarray(t_in * w / float(w.sum()), dtype=float)
+            return [(t_in / na) - (LOCK_STIFFNESS_NMPRAD * wu + LOCK_DAMPING_NMSPRAD * d)
+                    for wu, d in zip(self._axle_windup, dev, strict=True)]
+        mb = self.config.max_bias
+        w = [_bias(2.0 * abs(d), mb) ** (-0.5 * _sign(d * t_in)) for d in dev]
+        tot = sum(w)
+        return [t_in * x / tot for x in w]
 
-    def _wheel_split(self, axle_t: FloatArray, left: FloatArray, right: FloatArray
-                     ) -> tuple[FloatArray, FloatArray]:
+    def _wheel_split(self, axle_t: list[float], left: list[float], right: list[float]
+                     ) -> tuple[list[float], list[float]]:
         kind = self.config.interwheel
         if kind == "open":
-            half = axle_t * 0.5
+            half = [t * 0.5 for t in axle_t]
             return half, half
-        dev = (left - right) * 0.5
-        if kind == "lsd" and float(np.max(np.abs(dev))) <= 0.5 * BIAS_DW_LO_RADPS:
-            half = axle_t * 0.5  # every axle inside the bias-1 band: an even split
+        dev = [(lw - rw) * 0.5 for lw, rw in zip(left, right, strict=True)]
+        if kind == "lsd" and max(abs(d) for d in dev) <= 0.5 * BIAS_DW_LO_RADPS:
+            half = [t * 0.5 for t in axle_t]  # every axle inside the bias-1 band: even split
             return half, half
         if kind == "locked":
-            tau = LOCK_STIFFNESS_NMPRAD * self._wheel_windup + LOCK_DAMPING_NMSPRAD * dev
-            half = axle_t * 0.5
-            return half - tau, half + tau
-        bias = _bias(2.0 * np.abs(dev), self.config.max_bias)
-        # the slower wheel (under drive) gets bias / (1 + bias)
-        left_share = np.where(dev * axle_t < 0.0, bias, 1.0) / (1.0 + bias)
-        tl = axle_t * left_share
-        return tl, axle_t - tl
-
-    def _pairs(self, omega: FloatArray) -> tuple[FloatArray, FloatArray]:
-        if self._all_driven:
-            w2 = omega.reshape(-1, 2)
-            return w2[:, 0], w2[:, 1]
-        return omega[self._il], omega[self._ir]
+            tl, tr = [], []
+            for t, wu, d in zip(axle_t, self._wheel_windup, dev, strict=True):
+                tau = LOCK_STIFFNESS_NMPRAD * wu + LOCK_DAMPING_NMSPRAD * d
+                tl.append(t * 0.5 - tau)
+                tr.append(t * 0.5 + tau)
+            return tl, tr
+        mb = self.config.max_bias
+        tl, tr = [], []
+        for t, d in zip(axle_t, dev, strict=True):
+            bias = _bias(2.0 * abs(d), mb)
+            # the slower wheel (under drive) gets bias / (1 + bias)
+            share = (bias if d * t < 0.0 else 1.0) / (1.0 + bias)
+            left_t = t * share
+            tl.append(left_t)
+            tr.append(t - left_t)
+        return tl, tr
 
     def torque(self, omega_radps: FloatArray, dt_s: float) -> FloatArray:
-        left, right = self._pairs(omega_radps)
-        axle_w = (left + right) * 0.5
-        mean_w = float(axle_w.sum()) / self._na
+        return np.array(self.torque_list(np.asarray(omega_radps, dtype=float).tolist(), dt_s))
+
+    def torque_list(self, omega_radps: list[float], dt_s: float) -> list[float]:
+        """:meth:`torque` on lists of floats (the simulation's hot path)."""
+        left = [omega_radps[i] for i in self._il_l]
+        right = [omega_radps[i] for i in self._ir_l]
+        axle_w = [(lw + rw) * 0.5 for lw, rw in zip(left, right, strict=True)]
+        mean_w = sum(axle_w) / self._na
         t_in = self._demand_nm
         over = (abs(mean_w) - self._governor_radps) / (0.1 * self._governor_radps)
         if over > 0.0 and t_in * mean_w > 0.0:
             t_in *= max(1.0 - over, 0.0)
         if abs(t_in * mean_w) > self._pmax:
-            t_in = float(np.sign(t_in)) * self._pmax / abs(mean_w)
+            t_in = _sign(t_in) * self._pmax / abs(mean_w)
         self.input_nm = t_in
         tl, tr = self._wheel_split(self._axle_split(t_in, axle_w), left, right)
-        tb = np.zeros(self.vehicle.n_wheels)
-        tb[self._il] = tl
-        tb[self._ir] = tr
-        self.branch_nm = tb
-        self.actual_nm = _wheel_from_branch(tb, omega_radps, self._ep, self._inv_en)
-        return self.actual_nm
+        tb = [0.0] * self.vehicle.n_wheels
+        for il, ir, t_l, t_r in zip(self._il_l, self._ir_l, tl, tr, strict=True):
+            tb[il] = t_l
+            tb[ir] = t_r
+        self._branch = tb
+        # at the wheel T_w = η⁺ T_b on positive flow, T_b / η⁻ on negative
+        self._act = [t * (ep if t * w >= 0.0 else ie) for t, w, ep, ie in zip(
+            tb, omega_radps, self._ep_l, self._inv_en_l, strict=True)]
+        return self._act
 
     def book(self, omega_mid_radps: FloatArray, dt_s: float) -> None:
-        left, right = self._pairs(omega_mid_radps)
-        axle_w = (left + right) * 0.5
-        src = self.input_nm * float(axle_w.sum()) / self._na
-        self.books.internal_j += (src - float(self.branch_nm @ omega_mid_radps)) * dt_s
+        self.book_list(np.asarray(omega_mid_radps, dtype=float).tolist(), dt_s)
+
+    def book_list(self, omega_mid_radps: list[float], dt_s: float) -> None:
+        """:meth:`book` on a list of floats."""
+        left = [omega_mid_radps[i] for i in self._il_l]
+        right = [omega_mid_radps[i] for i in self._ir_l]
+        axle_w = [(lw + rw) * 0.5 for lw, rw in zip(left, right, strict=True)]
+        mean_w = sum(axle_w) / self._na
+        src = self.input_nm * sum(axle_w) / self._na
+        wheel = 0.0
+        for t, w in zip(self._branch, omega_mid_radps, strict=True):
+            wheel += t * w
+        self.books.internal_j += (src - wheel) * dt_s
         if self.config.interaxle == "locked":
-            self._axle_windup += (axle_w - float(axle_w.sum()) / self._na) * dt_s
+            self._axle_windup = [wu + (w - mean_w) * dt_s
+                                 for wu, w in zip(self._axle_windup, axle_w, strict=True)]
         if self.config.interwheel == "locked":
-            self._wheel_windup += (left - right) * (0.5 * dt_s)
+            self._wheel_windup = [wu + (lw - rw) * (0.5 * dt_s) for wu, lw, rw in zip(
+                self._wheel_windup, left, right, strict=True)]

@@ -3,8 +3,11 @@
 State: chassis velocities at the CG in the body frame (``vx``, ``vy``, yaw rate ``r``), path
 distance, elevation, heading; wheel angular speeds ω_i (so slip is a state, not an input);
 chassis heave/pitch/roll on one spring + damper per wheel, driven by the load transfer and
-the road micro-profile, giving the normal loads R_z,i.  Everything is vectorised over
-wheels; the loop over time is the caller's (1 kHz or faster).
+the road micro-profile, giving the normal loads R_z,i.  The loop over time is the caller's
+(1 kHz or faster).  The step is a scalar loop over the wheels in Python floats and ``math``
+(per-wheel states are kept as lists; the array properties are copies): with 8 wheels that
+is ~3× cheaper than the same arithmetic as ~90 numpy calls on 8-element arrays, whose
+per-call overhead (~1 µs) dominates.  The terrain (numpy) is looked up every 10 steps.
 
 Integration (fixed step ``dt``):
 - wheel spin is *linearly implicit*: ``ω⁺ = ω + dt (T − r F(ω)) / (J + dt r ∂F/∂ω)``.  The
@@ -32,14 +35,16 @@ wheel, so the wheel input power is ``T ω = F_x ω r`` (eq. 6).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.loads import normal_loads_n
 from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
 from ..errors import InputError
+from .plant_types import EnergyBooks, PlantOptions, WheelForces
 from .terrain import PathTerrain, TerrainSample
+
+__all__ = ["EnergyBooks", "Plant", "PlantOptions", "WheelForces"]
 
 V_EPS_MPS = 0.3
 V_LAT_FLOOR_MPS = 3.0
@@ -51,52 +56,6 @@ V_ROLL_MPS = 0.05
 #: smoothed, which the tyre's contact patch does anyway)
 TERRAIN_EVERY = 10
 _INV_V_ROLL = 1.0 / V_ROLL_MPS
-
-
-@dataclass(frozen=True)
-class PlantOptions:
-    """Deviations and model options of one plant.
-
-    ``radius_scale``: per-wheel factor on the nominal rolling radius (1.02 = 2 % larger tyre).
-    ``preload_scale``: per-wheel factor on the static spring preload (uneven springs or
-    ride-height: shifts load among wheels of a statically indeterminate vehicle).
-    ``radius_load_sensitivity_mpn``: rolling radius loss per N of load above the mean
-    static wheel load (m/N; a radial truck tyre's rolling radius moves by about a third of
-    its deflection, e.g. 3e-7 m/N), so unequal axle loads give unequal radii.
-    """
-
-    radius_scale: FloatArray | None = None
-    preload_scale: FloatArray | None = None
-    radius_load_sensitivity_mpn: float = 0.0
-    initial_speed_mps: float = 0.0
-    #: roll inertia as a fraction of m (track/2)²; pitch inertia is taken equal to yaw
-    roll_inertia_factor: float = 0.35
-
-
-@dataclass(frozen=True)
-class WheelForces:
-    """Per-wheel results of the last step (wheel order), all in SI units."""
-
-    slip: FloatArray
-    force_long_n: FloatArray
-    force_lat_n: FloatArray
-    normal_load_n: FloatArray
-    rolling_resistance_n: FloatArray
-    radius_m: FloatArray
-    friction: FloatArray
-
-
-class EnergyBooks:
-    """Where the wheel input energy went since the start, J (the input itself is
-    ``Plant.wheel_input_j()``)."""
-
-    __slots__ = ("drag_j", "lat_slip_j", "rolling_j", "slip_j")
-
-    def __init__(self) -> None:
-        self.slip_j = 0.0
-        self.lat_slip_j = 0.0
-        self.rolling_j = 0.0
-        self.drag_j = 0.0
 
 
 class Plant:
@@ -131,10 +90,10 @@ class Plant:
         self._mean_static_n = float(np.mean(static))
         self.delta0 = static / self.k * pre
         self.steer_rad = np.zeros(n)
-        self._cs = np.ones(n)
-        self._sn = np.zeros(n)
         # chassis
         self.t_s = 0.0
+        #: plant steps taken so far
+        self.steps = 0
         self.s_m = 0.0
         self.elev_m = 0.0
         self.psi = 0.0
@@ -150,7 +109,6 @@ class Plant:
         # suspension: heave z (up), pitch p (nose up), roll q (left up), and rates
         self._qq = [0.0] * 6  # [q, q̇]
         self._weight = self.m * GRAVITY_MPS2
-        self._g = self._geometry()
         self._kdelta0 = self.k * self.delta0
         self._sens = float(opt.radius_load_sensitivity_mpn)
         self.n = n
@@ -164,7 +122,9 @@ class Plant:
         self._max_abs_b = float(np.max(np.abs(self.b)))
         self._r0_list: list[float] = self.r0.tolist()
         self._j_list: list[float] = self.j.tolist()
-        self._geo: list[tuple[float, ...]] = []
+        self._k_list: list[float] = self.k.tolist()
+        self._c_list: list[float] = self.c.tolist()
+        self._kd0_list: list[float] = self._kdelta0.tolist()
         self._update_geometry()
         self._settle_suspension()
         self.books = EnergyBooks()
@@ -174,11 +134,9 @@ class Plant:
         self._wheel_all = [0.0] * n
         self._torque: list[float] | FloatArray = [0.0] * n
         self._om_mid: list[float] = list(self._om)
-        f = self._forces_now()
-        self._last: tuple[list[float] | FloatArray, ...] = (
-            f.slip, f.force_long_n, f.force_lat_n, f.normal_load_n, f.rolling_resistance_n,
-            f.radius_m, f.friction)
-        self._forces: WheelForces | None = None
+        self._st: list[tuple[float, ...]] = []
+        self._st2: list[tuple[float, ...]] = []
+        self._forces: WheelForces | None = self._forces_now()
 
     # ------------------------------------------------------------------ set-up helpers
     def _geometry(self) -> FloatArray:
@@ -220,38 +178,48 @@ class Plant:
     # ------------------------------------------------------------------ public
     def set_steer(self, steer_rad: FloatArray) -> None:
         """Road-wheel steer angles (left +), rad; held until changed."""
-        self.steer_rad = np.asarray(steer_rad, dtype=float).copy()
-        self._cs = np.cos(self.steer_rad)
-        self._sn = np.sin(self.steer_rad)
+        steer = np.asarray(steer_rad, dtype=float)
+        if steer.shape == self.steer_rad.shape and np.array_equal(steer, self.steer_rad):
+            return
+        self.steer_rad = steer.copy()
         self._update_geometry()
 
     def _update_geometry(self) -> None:
-        """Per wheel: rows of the wheel matrix ([vx, vy, r] → u, w) and of the force
-        matrix ([F_l − R, −F_s] → ΣF_x, ΣF_y, M_z), as tuples of Python floats."""
-        wm, fm = self._wheel_matrix(), self._force_matrix()
-        n = self.n
-        self._geo = [(float(wm[0, i]), float(wm[1, i]), float(wm[2, i]),
-                      float(wm[0, n + i]), float(wm[1, n + i]), float(wm[2, n + i]),
-                      float(fm[0, i]), float(fm[0, n + i]), float(fm[1, i]),
-                      float(fm[1, n + i]), float(fm[2, i]), float(fm[2, n + i]))
-                     for i in range(n)]
+        """Per wheel, as tuples of Python floats: the suspension and wheel constants with
+        the rows of the wheel matrix ([vx, vy, r] → u, w: the contact-point velocity
+        vx − b r, vy + a r rotated into the wheel frame), and the rows of the force matrix
+        ([F_l − R, −F_s] in the wheel frame → ΣF_x, ΣF_y, M_z at the CG)."""
+        wheel_c: list[tuple[float, ...]] = []
+        force_c: list[tuple[float, ...]] = []
+        for susp, st, j, r0 in zip(self._susp, self.steer_rad.tolist(), self._j_list,
+                                   self._r0_list, strict=True):
+            a, b = susp[6], susp[7]
+            cs, sn = math.cos(st), math.sin(st)
+            wheel_c.append((*susp, cs, sn, -b * cs + a * sn, -sn, cs, b * sn + a * cs, j, r0))
+            force_c.append((cs, sn, sn, -cs, a * sn - b * cs, -a * cs - b * sn))
+        self._wheel_c = wheel_c
+        self._uw_c = [x[8:14] for x in wheel_c]
+        self._force_c = force_c
 
     def _sample_slow(self, dt: float) -> None:
         """Sample the terrain now and where the wheels will be ``TERRAIN_EVERY`` steps on;
         between the two the road input is interpolated linearly, μ, f, B, C, E are held."""
         horizon = TERRAIN_EVERY * dt * self.vx
-        rows, shape = self.terrain.fields(self.s_m + self.a)
-        ahead, _ = self.terrain.fields(self.s_m + self.a + horizon)
-        road0 = self._kdelta0 + self.k * rows[:, 2] + self.c * rows[:, 3] * self.vx
-        road1 = self._kdelta0 + self.k * ahead[:, 2] + self.c * ahead[:, 3] * self.vx
-        droad = (road1 - road0) * (1.0 / TERRAIN_EVERY)
-        self._droad: list[float] = droad.tolist()
-        self._road: list[float] = (road0 - droad).tolist()  # the first step adds it back
+        pos = self.s_m + self.a
+        rows, shape, ahead = self.terrain.fields_pair(pos, pos + horizon)
+        vx = self.vx
+        road0 = [kd + k * z + c * sl * vx for kd, k, c, (_mu, _f, z, sl)
+                 in zip(self._kd0_list, self._k_list, self._c_list, rows.tolist(), strict=True)]
+        road1 = [kd + k * z + c * sl * vx for kd, k, c, (_mu, _f, z, sl)
+                 in zip(self._kd0_list, self._k_list, self._c_list, ahead.tolist(), strict=True)]
+        inv = 1.0 / TERRAIN_EVERY
+        self._droad = [(r1 - r0) * inv for r0, r1 in zip(road0, road1, strict=True)]
+        # the first step of the period adds droad back
+        self._road = [r0 - d for r0, d in zip(road0, self._droad, strict=True)]
         self._mu = rows[:, 0].copy()
         self._froll = rows[:, 1].copy()
-        bb, cc, ee = shape.T
-        self._surf_w = list(zip(self._mu.tolist(), self._froll.tolist(), bb.tolist(),
-                                cc.tolist(), ee.tolist(), (bb * cc).tolist(), strict=True))
+        self._surf_w = [(mu, fr, b_, c_, e_, b_ * c_, drd) for (mu, fr, _z, _s), (b_, c_, e_), drd
+                        in zip(rows.tolist(), shape.tolist(), self._droad, strict=True)]
         self._grade = self.terrain.grade_rad(self.s_m)
         self._sin_g = math.sin(self._grade)
         self._weight_cos = self._weight * math.cos(self._grade)
@@ -279,19 +247,22 @@ class Plant:
         sens, mean_static = self._sens, self._mean_static_n
         forward, roll_full = self._forward, self._roll_full
         atan, sin, cos, tanh, sqrt = math.atan, math.sin, math.cos, math.tanh, math.sqrt
-        road = self._road
         sum_fw = sum_kj = 0.0
-        # per wheel: slip, rz, roll, rad, f0, kw, g, a_w, d, u, w, bc
+        g0 = g1 = g2 = 0.0
+        road: list[float] = []
+        # per wheel: rz, roll, rad, f0, kw, g, a_w, d, u, w, bc, slip
         st: list[tuple[float, ...]] = []
-        for i, ((k, ka, kb, c, ca, cb, _a, _b), (mu, froll, bb, cc, ee, bc),
-                (uvx, uvy, ur, wvx, wvy, wr, *_f), om, t, j, r0) in enumerate(zip(
-                self._susp, self._surf_w, self._geo, self._om, torque, self._j_list,
-                self._r0_list, strict=True)):
-            rd = road[i] + self._droad[i]
-            road[i] = rd
+        for ((k, ka, kb, c, ca, cb, wa, wb, uvx, uvy, ur, wvx, wvy, wr, j, r0),
+             (mu, froll, bb, cc, ee, bc, drd), rd, om, t) in zip(
+                self._wheel_c, self._surf_w, self._road, self._om, torque, strict=True):
+            rd += drd
+            road.append(rd)
             rz = rd - (q0 * k + q1 * ka + q2 * kb + qd0 * c + qd1 * ca + qd2 * cb)
             if rz < 0.0:
                 rz = 0.0
+            g0 += rz
+            g1 += rz * wa
+            g2 += rz * wb
             rad = r0 if sens == 0.0 else r0 - sens * (rz - mean_static)
             dt_rad = rad * dt
             u = vx * uvx + vy * uvy + r * ur
@@ -320,7 +291,8 @@ class Plant:
             roll = froll * rz if roll_full else (froll * rz) * tanh(u * _INV_V_ROLL)
             sum_fw += (f0 + kwg * a_w) - roll
             sum_kj += kwg * (j / rad)
-            st.append((slip, rz, roll, rad, f0, kw, g, a_w, d, u, w, bc))
+            st.append((rz, roll, rad, f0, kw, g, a_w, d, u, w, bc, slip))
+        self._road = road
         # Wheels and chassis implicitly together (linearised): F_i = f0 + kw (Δω_i − Δu/r_i),
         # J Δω_i = dt (T_i − r_i F_i), m Δu = dt (Σ F_i − rest).  Eliminating Δω_i gives
         # F_i = F_i^w − kw J Δu / (r D_i), D_i = J + dt r kw, and a scalar equation for Δu.
@@ -333,11 +305,9 @@ class Plant:
         du = dt * (sum_fw - rest) / (m + dt * sum_kj)
         dudt = dt * du
         fx = fy = mz = 0.0
-        d_oms: list[float] = []
-        fls: list[float] = []
-        fss: list[float] = []
-        for (_s, _rz, roll, rad, f0, kw, g, a_w, d, u, w, bc), geo in zip(st, self._geo,
-                                                                           strict=True):
+        st2: list[tuple[float, ...]] = []
+        for (_rz, roll, rad, f0, kw, g, a_w, d, u, w, bc, _slip), (
+                fxl, fxs, fyl, fys, mzl, mzs) in zip(st, self._force_c, strict=True):
             d_om = (a_w + dudt * kw) * g
             fl = f0 + kw * (d_om - du / rad)
             # side force inside the friction ellipse, cornering stiffness B C F_y,max
@@ -347,12 +317,10 @@ class Plant:
             fs = (sqrt(e2) if e2 > 0.0 else 0.0) * tanh(
                 bc * w / (au if au > V_LAT_FLOOR_MPS else V_LAT_FLOOR_MPS))
             fl_ch = fl - roll
-            fx += geo[6] * fl_ch + geo[7] * fs
-            fy += geo[8] * fl_ch + geo[9] * fs
-            mz += geo[10] * fl_ch + geo[11] * fs
-            d_oms.append(d_om)
-            fls.append(fl)
-            fss.append(fs)
+            fx += fxl * fl_ch + fxs * fs
+            fy += fyl * fl_ch + fys * fs
+            mz += mzl * fl_ch + mzs * fs
+            st2.append((d_om, fl, fs, roll, rad))
         ax_body = (fx - drag - self._weight * sin_g) / m
         vx_new = vx + dt * (ax_body + vy * r)
         vy_new = vy + dt * (fy / m - vx * r)
@@ -360,27 +328,24 @@ class Plant:
         vx_m, vy_m, r_m = 0.5 * (vx + vx_new), 0.5 * (vy + vy_new), 0.5 * (r + r_new)
         # slip: F (ω r − u); lateral: −F_y w (fs is −F_y); rolling: R u
         e_slip = e_lat = e_roll = 0.0
-        g0 = g1 = g2 = 0.0
         om_new: list[float] = []
         om_mid: list[float] = []
-        wp, wa = self._wheel_pos, self._wheel_all
-        for i, ((_s, rz, roll, rad, *_r), geo, susp, om, d_om, fl, fs, t) in enumerate(zip(
-                st, self._geo, self._susp, self._om, d_oms, fls, fss, torque, strict=True)):
+        wpos: list[float] = []
+        wall: list[float] = []
+        for (d_om, fl, fs, roll, rad), (uvx, uvy, ur, wvx, wvy, wr), om, t, wp, wa in zip(
+                st2, self._uw_c, self._om, torque, self._wheel_pos, self._wheel_all,
+                strict=True):
             om_m = om + 0.5 * d_om
             om_new.append(om + d_om)
             om_mid.append(om_m)
-            u_m = vx_m * geo[0] + vy_m * geo[1] + r_m * geo[2]
-            w_m = vx_m * geo[3] + vy_m * geo[4] + r_m * geo[5]
+            u_m = vx_m * uvx + vy_m * uvy + r_m * ur
             e_slip += fl * (rad * om_m - u_m)
-            e_lat += fs * w_m
+            e_lat += fs * (vx_m * wvx + vy_m * wvy + r_m * wr)
             e_roll += roll * u_m
             p_dt = t * om_m * dt
-            if p_dt > 0.0:
-                wp[i] += p_dt
-            wa[i] += p_dt
-            g0 += rz
-            g1 += rz * susp[6]
-            g2 += rz * susp[7]
+            wpos.append(wp + p_dt if p_dt > 0.0 else wp)
+            wall.append(wa + p_dt)
+        self._wheel_pos, self._wheel_all = wpos, wall
         bk = self.books
         bk.slip_j += e_slip * dt
         bk.lat_slip_j += e_lat * dt
@@ -402,9 +367,9 @@ class Plant:
         self._om = om_new
         self._om_mid = om_mid
         self.t_s += dt
+        self.steps += 1
         self._torque = torque
-        self._last = ([x[0] for x in st], fls, fss, [x[1] for x in st], [x[2] for x in st],
-                      [x[3] for x in st] if sens != 0.0 else self.r0, self._mu)
+        self._st, self._st2 = st, st2
         self._forces = None
 
     def _set_dt(self, dt: float) -> None:
@@ -419,6 +384,16 @@ class Plant:
     @omega.setter
     def omega(self, value: FloatArray) -> None:
         self._om = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def omega_list(self) -> list[float]:
+        """The wheel speeds as the plant's own list (rad/s; read only, replaced each step)."""
+        return self._om
+
+    @property
+    def omega_mid_list(self) -> list[float]:
+        """The mid-step wheel speeds of the last step as a list (rad/s; read only)."""
+        return self._om_mid
 
     @property
     def omega_mid(self) -> FloatArray:
@@ -439,6 +414,11 @@ class Plant:
     def qd(self) -> FloatArray:
         return np.array(self._qq[3:])
 
+    def suspension_state(self) -> tuple[float, float, float, float, float, float]:
+        """``q`` then ``qd`` as Python floats."""
+        q0, q1, q2, qd0, qd1, qd2 = self._qq
+        return q0, q1, q2, qd0, qd1, qd2
+
     @property
     def wheel_pos_j(self) -> FloatArray:
         """Per wheel ∫max(T ω, 0) dt, J (power flowing into the wheel)."""
@@ -447,33 +427,18 @@ class Plant:
     @property
     def wheel_neg_j(self) -> FloatArray:
         """Per wheel ∫min(T ω, 0) dt, J (power flowing back from the wheel, ≤ 0)."""
-        return np.array(self._wheel_all) - np.array(self._wheel_pos)
-
-    def _wheel_matrix(self) -> FloatArray:
-        """(3, 2n): [vx, vy, r] → [u (wheel-frame longitudinal), w (lateral)] per wheel."""
-        n = self.n
-        vx_row = np.concatenate((self._cs, -self._sn))
-        vy_row = np.concatenate((self._sn, self._cs))
-        # contact-point velocity vx − b r, vy + a r, rotated into the wheel frame
-        r_row = np.concatenate((-self.b * self._cs + self.a * self._sn,
-                                self.b * self._sn + self.a * self._cs))
-        m = np.vstack((vx_row, vy_row, r_row))
-        assert m.shape == (3, 2 * n)
-        return m
-
-    def _force_matrix(self) -> FloatArray:
-        """(3, 2n): [F_l − R (wheel frame), −F_s] per wheel → [ΣF_x, ΣF_y, M_z] (body, CG)."""
-        cs, sn, a, b = self._cs, self._sn, self.a, self.b
-        return np.vstack((np.concatenate((cs, sn)), np.concatenate((sn, -cs)),
-                          np.concatenate((a * sn - b * cs, -a * cs - b * sn))))
+        return np.asarray(np.array(self._wheel_all) - np.array(self._wheel_pos), dtype=float)
 
     @property
     def forces(self) -> WheelForces:
         """Per-wheel tyre quantities of the last step (arrays, built once per step)."""
         if self._forces is None:
-            slip, fl, fs_neg, rz, roll, rad, mu = (np.array(x, dtype=float)
-                                                   for x in self._last)
-            self._forces = WheelForces(slip, fl, -fs_neg, rz, roll, rad, mu)
+            st, st2 = self._st, self._st2
+            rad = np.array([x[2] for x in st]) if self._sens != 0.0 else self.r0
+            self._forces = WheelForces(
+                np.array([x[11] for x in st]), np.array([x[1] for x in st2]),
+                -np.array([x[2] for x in st2]), np.array([x[0] for x in st]),
+                np.array([x[1] for x in st]), rad, self._mu)
         return self._forces
 
     # ------------------------------------------------------------------ energy

@@ -9,6 +9,7 @@ fixed order every call, so a run is reproducible bit for bit.
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,12 +109,13 @@ class SensorModel:
         t = truth.t_s
         n = self.n
         # Draw every channel every call so the random stream does not depend on the rates.
-        z_w = self._rng.standard_normal(n)
-        z_t = self._rng.standard_normal(n)
-        z_a = self._rng.standard_normal(3)
-        z_g = self._rng.standard_normal(3)
-        z_v = float(self._rng.standard_normal())
-        z_s = self._rng.standard_normal(n)
+        # One draw of 3n + 7 normals is the same stream as the six draws it replaces
+        # (w, T, accel, gyro, ground speed, suspension, in this order).
+        z = self._rng.standard_normal(3 * n + 7)
+        z_w, z_t = z[:n], z[n:2 * n]
+        z_a, z_g = z[2 * n:2 * n + 3], z[2 * n + 3:2 * n + 6]
+        z_v = float(z[2 * n + 6])
+        z_s = z[2 * n + 7:]
         nan = np.full(n, np.nan)
         if self._due("wheel", st.wheel_speed_rate_hz, t):
             ws = (seen.wheel_speed_radps + st.wheel_speed_bias_radps
@@ -127,9 +129,9 @@ class SensorModel:
         if self._due("imu", st.imu_rate_hz, t):
             # specific force: kinematic acceleration minus gravity, in the pitched body frame
             tilt = seen.grade_rad - seen.pitch_rad  # nose-up angle (pitch_rad is REP-103)
-            f = np.array([seen.accel_x_mps2 + GRAVITY_MPS2 * np.sin(tilt),
-                          seen.accel_y_mps2 + GRAVITY_MPS2 * np.sin(seen.roll_rad),
-                          GRAVITY_MPS2 * np.cos(tilt)])
+            f = np.array([seen.accel_x_mps2 + GRAVITY_MPS2 * math.sin(tilt),
+                          seen.accel_y_mps2 + GRAVITY_MPS2 * math.sin(seen.roll_rad),
+                          GRAVITY_MPS2 * math.cos(tilt)])
             accel = f + st.accel_bias_mps2 + st.accel_noise_mps2 * z_a
             gyro = (np.array([seen.roll_rate_radps, seen.pitch_rate_radps, seen.yaw_rate_radps])
                     + st.gyro_bias_radps + st.gyro_noise_radps * z_g)

@@ -92,6 +92,8 @@ class Simulation:
                              f"{driveline!r}")
         self.sensors = SensorModel(vehicle.n_wheels, sensors, seed=seed + 7919)
         self._steer_axle = self._steer_geometry()
+        self._truth: TruthState | None = None
+        self._truth_key: tuple[int, float] = (-1, 0.0)
 
     @classmethod
     def from_scenario(cls, scenario: Scenario,
@@ -140,10 +142,18 @@ class Simulation:
             raise InputError(f"dt_s must be finite and > 0, got {dt_s}")
         n_steps = max(1, round(dt_s / self.plant_dt_s))
         dt = dt_s / n_steps
-        plant, dl = self.plant, self._dl
-        for _ in range(n_steps):
-            plant.step(dl.torque(plant.omega, dt), dt)
-            dl.book(plant.omega_mid, dt)
+        plant = self.plant
+        mt = self.mechatronic
+        if mt is not None:
+            # lists of floats end to end, and book() is empty for this driveline
+            for _ in range(n_steps):
+                plant.step_list(mt.torque_list(plant.omega_list, dt), dt)
+        else:
+            dl = self.mechanical
+            assert dl is not None
+            for _ in range(n_steps):
+                plant.step_list(dl.torque_list(plant.omega_list, dt), dt)
+                dl.book_list(plant.omega_mid_list, dt)
         return self.sensors.measure(self.truth())
 
     def advance(self, torque_nm: FloatArray, dt_s: float) -> SensorFrame:
@@ -166,13 +176,25 @@ class Simulation:
         return self.plant.t_s
 
     def truth(self) -> TruthState:
+        """The true state now (one record per plant state: repeated calls between steps
+        return the same object)."""
+        p = self.plant
+        key = (p.steps, p.t_s)
+        if self._truth is not None and self._truth_key == key:
+            return self._truth
+        self._truth_key = key
+        self._truth = self._make_truth()
+        return self._truth
+
+    def _make_truth(self) -> TruthState:
         p = self.plant
         f = p.forces
+        _z, pitch, roll, _zd, pitch_rate, roll_rate = p.suspension_state()
         return TruthState(
             t_s=p.t_s, speed_mps=p.vx, lateral_speed_mps=p.vy, yaw_rate_radps=p.r,
             accel_x_mps2=p.ax, accel_y_mps2=p.ay,
-            pitch_rad=-float(p.q[1]), roll_rad=float(p.q[2]),
-            pitch_rate_radps=-float(p.qd[1]), roll_rate_radps=float(p.qd[2]),
+            pitch_rad=-pitch, roll_rad=roll,
+            pitch_rate_radps=-pitch_rate, roll_rate_radps=roll_rate,
             grade_rad=p.terrain.grade_rad(p.s_m), distance_m=p.s_m,
             wheel_speed_radps=p.omega.copy(), wheel_torque_nm=np.array(p.wheel_torque_nm),
             slip=f.slip, force_long_n=f.force_long_n, normal_load_n=f.normal_load_n,

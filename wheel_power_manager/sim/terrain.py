@@ -154,6 +154,7 @@ class PathTerrain:
         table[:, :, :2] = np.maximum(table[:, :, :2], _MIN_MULTIPLIER)
         self._table = table
         self._track = np.arange(n_wheels) % 2  # left wheels are even (package wheel order)
+        self._track2 = np.concatenate((self._track, self._track))
         # Per segment and wheel: μ, f, B, C, E of the nominal surface.
         self._surf = np.array([[[sf.friction, sf.rolling_resistance, sf.b, sf.c, sf.e]
                                 for sf in sg.spec.surfaces] for sg in segments])
@@ -206,6 +207,24 @@ class PathTerrain:
         nom = self.nominal(s_m)
         rows[:, :2] *= nom[:, :2]
         return rows, np.asarray(nom[:, 2:], dtype=float)
+
+    def fields_pair(self, s_m: FloatArray, ahead_m: FloatArray
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`fields` at ``s_m`` and the raw rows at ``ahead_m`` (only their road z and
+        slope are meaningful: μ and f are not scaled by the surface), in one lookup."""
+        n = self.n_wheels
+        u = np.mod(np.concatenate((s_m, ahead_m)), self.length_m) * (1.0 / self.grid_m)
+        i0 = u.astype(np.int64)
+        idx = i0 * 2 + self._track2
+        lo = self._flat[idx]
+        both = lo + (self._flat[idx + 2] - lo) * (u - i0)[:, None]
+        rows, ahead = both[:n], both[n:]
+        if self._single:
+            rows *= self._nom_scale
+            return rows, self._shape0, ahead
+        nom = self.nominal(s_m)
+        rows[:, :2] *= nom[:, :2]
+        return rows, np.asarray(nom[:, 2:], dtype=float), ahead
 
     def sample(self, s_m: FloatArray) -> TerrainSample:
         """The terrain under each wheel, whose contact points are at path distances ``s_m``."""
