@@ -163,7 +163,9 @@ class Pipeline:
         speeds = np.asarray(frame.wheel_speed_radps, dtype=float)
         if np.any(np.isfinite(speeds) & estimate.wheel_valid):
             self._wheel_rx_t_s = frame.t_s
-            self._wheel_speed = np.where(np.isfinite(speeds), speeds, 0.0)
+            finite = np.isfinite(speeds)
+            self._wheel_speed = (speeds.copy() if bool(finite.all())
+                                 else np.where(finite, speeds, 0.0))
         if estimate.warnings:
             diags.append(Diagnostic("estimator", WARN, "; ".join(estimate.warnings)))
         else:

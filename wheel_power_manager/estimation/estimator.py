@@ -162,7 +162,7 @@ class WheelStateEstimator:
         factor = self._geom.factor(self._yaw, v_pred)
         # NaN where no usable sample (absurd values must not reach any arithmetic).
         r_eff = radius / factor
-        v_wheel_raw = np.where(fresh, omega, np.nan) * r_eff
+        v_wheel_raw = (omega if all_true(fresh) else np.where(fresh, omega, np.nan)) * r_eff
         warnings += self._gate.judge(t, omega, fresh, jump, v_wheel_raw, v_pred, v_std,
                                      float(speed.x[IDX_ACCEL]))
         valid = self._gate.valid
@@ -269,8 +269,12 @@ class WheelStateEstimator:
         a_var = float(self._speed.p[IDX_ACCEL, IDX_ACCEL])
         rolling = a / radius
         own = np.abs(bank.omega_dot - rolling) > 3.0 * np.sqrt(bank.p22) + 2.0
-        wdot = np.where(own, bank.omega_dot, rolling)
-        wdot_var = np.where(own, bank.p22, a_var / (radius * radius))
+        if np.count_nonzero(own):
+            wdot = np.where(own, bank.omega_dot, rolling)
+            wdot_var = np.where(own, bank.p22, a_var / (radius * radius))
+        else:  # the usual cycle: np.where is the dearest call on short arrays
+            wdot = rolling
+            wdot_var = a_var / (radius * radius)
         f = (torque - inertia * wdot) / radius
         var = (s.torque_noise_nm / radius) ** 2 + (inertia / radius) ** 2 * wdot_var
         if all_true(known):

@@ -148,5 +148,9 @@ class FrictionEstimator:
                     pessimistic: bool = False) -> FloatArray:
         """|F_x| / (μ R_z), 0 for an unloaded wheel; ``pessimistic`` uses μ − 2σ."""
         cap = (self.mu_low if pessimistic else self.mu) * normal_load_n
-        u = np.where(cap > 1.0, np.abs(force_n) / np.maximum(cap, 1.0), 0.0)
+        loaded = cap > 1.0
+        if bool(loaded.all()):  # the usual cycle, without the dear np.where
+            u = np.abs(force_n) / cap
+        else:
+            u = np.where(loaded, np.abs(force_n) / np.maximum(cap, 1.0), 0.0)
         return np.asarray(np.minimum(u, 10.0), dtype=float)

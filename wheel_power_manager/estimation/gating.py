@@ -79,10 +79,15 @@ class WheelGate:
             # A sensor heard from for the first time is trusted until proven otherwise.
             self.valid |= never
         accepted = usable & ~jump
-        self.last_fresh_t = np.where(accepted, t_s, self.last_fresh_t)
+        n = accepted.shape[0]
+        every = all_true(accepted)
+        # (All accepted is the usual cycle: np.where is the dearest call on short arrays.)
+        self.last_fresh_t = (np.full(n, t_s) if every
+                             else np.where(accepted, t_s, self.last_fresh_t))
         self.ever_seen |= accepted
         # A sample that came but was not accepted counts against the sensor; none resets.
-        self.rejects = np.where(accepted, 0, self.rejects + ~np.isnan(raw_radps))
+        self.rejects = (np.zeros(n, dtype=np.int64) if every
+                        else np.where(accepted, 0, self.rejects + ~np.isnan(raw_radps)))
         valid = self.valid
         fail = valid & (((t_s - self.last_fresh_t) > s.wheel_stale_s)
                         | (self.rejects >= s.wheel_fail_count))
@@ -99,8 +104,12 @@ class WheelGate:
             newly = slow & np.isnan(self.slow_since)
             self.slow_since[newly] = t_s
             fail |= valid & slow & ((t_s - self.slow_since) >= s.implausible_slow_s)
-        self.frozen_value = np.where(changed, raw_radps, self.frozen_value)
-        self.frozen_speed = np.where(changed, speed_mps, self.frozen_speed)
+        if all_true(changed):
+            self.frozen_value = np.array(raw_radps, dtype=float)
+            self.frozen_speed = np.full(n, speed_mps)
+        else:
+            self.frozen_value = np.where(changed, raw_radps, self.frozen_value)
+            self.frozen_speed = np.where(changed, speed_mps, self.frozen_speed)
         frozen = usable & ~changed
         if np.count_nonzero(frozen):
             frozen &= np.abs(speed_mps - self.frozen_speed) > s.frozen_speed_change_mps
@@ -187,7 +196,8 @@ def torque_inputs(frame: SensorFrame, applied: FloatArray | None, n: int,
         ap = np.asarray(applied, dtype=float)
         if ap.shape != (n,):
             raise InputError(f"applied_torque_nm: shape {ap.shape}, expected ({n},)")
-        tq = np.where(np.isnan(tq), ap, tq)
+        missing = np.isnan(tq)
+        tq = np.array(ap, dtype=float) if all_true(missing) else np.where(missing, ap, tq)
     ok = np.abs(tq) <= limit_nm
     return tq if all_true(ok) else np.where(ok, tq, np.nan)
 
