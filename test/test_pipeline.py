@@ -141,3 +141,32 @@ def test_cycles_before_the_first_sample_do_not_poison_the_estimator() -> None:
     out = drive(p, 0.05, accel=0.5, t0=0.1)
     assert out is not None and bool(np.all(out.estimate.wheel_valid))
     assert out.estimate.speed_mps == pytest.approx(5.0, abs=0.1)
+
+
+def test_slip_efficiency_never_above_one_with_inconsistent_slip_estimates() -> None:
+    """Wheel speeds that read slower than the ground (negative slip) while driving."""
+    p = Pipeline(V, TERRAIN)
+    out = None
+    for k in range(100):
+        t = k * DT
+        f = frame(t, 5.0, slip=-0.02)
+        out = p.step(t, f, Demand(t_s=t, accel_x_mps2=0.5))
+    assert out is not None and np.all(out.command.torque_nm > 0)
+    assert 0.0 < out.balance.slip_efficiency <= 1.0
+    assert out.balance.slip_loss_w >= 0.0
+
+
+def test_open_loop_replay_does_not_take_commands_as_applied_torques() -> None:
+    """In replay the recording never saw our commands: with closed_loop=False the estimator
+    must not explain the recorded motion with them (it would invent a grade)."""
+    grades = {}
+    for closed in (True, False):
+        p = Pipeline(V, TERRAIN, PipelineSettings(closed_loop=closed))
+        out = None
+        for k in range(300):  # constant speed recorded, while we demand 1 m/s²
+            t = k * DT
+            out = p.step(t, frame(t, 5.0), Demand(t_s=t, accel_x_mps2=1.0))
+        assert out is not None
+        grades[closed] = out.estimate.grade_rad
+    assert abs(grades[False]) < 0.01
+    assert abs(grades[True]) > abs(grades[False])

@@ -45,6 +45,10 @@ class PipelineSettings:
     stale_wheel_periods: float = 5.0
     #: a demand older than this is stale, s
     stale_demand_s: float = 0.5
+    #: True when the commands reach the wheels (vehicle, simulator): the last command is
+    #: then the estimator's applied torque where nothing is measured.  False for open-loop
+    #: replay, where the recorded wheels never saw our commands: only measured torques count.
+    closed_loop: bool = True
     estimator: EstimatorSettings | None = None
     allocator: AllocatorSettings | None = None
     gate: GateSettings | None = None
@@ -158,7 +162,8 @@ class Pipeline:
         self._demand_rx_t_s = t_s
 
     def _take_frame(self, frame: SensorFrame, diags: list[Diagnostic]) -> None:
-        estimate = self.estimator.step(frame, applied_torque_nm=self.gate.last_torque_nm)
+        applied = self.gate.last_torque_nm if self.settings.closed_loop else None
+        estimate = self.estimator.step(frame, applied_torque_nm=applied)
         self._estimate = estimate
         speeds = np.asarray(frame.wheel_speed_radps, dtype=float)
         if np.any(np.isfinite(speeds) & estimate.wheel_valid):
@@ -238,6 +243,10 @@ class Pipeline:
         if not np.isfinite(slip).all():
             slip = np.nan_to_num(slip, nan=0.0)
         slip = np.minimum(np.maximum(slip, -0.99), 0.99)
+        # A tyre's slip always has the sign of its force, so its slip loss F V s/(1 − s) is
+        # never negative; an estimated slip of the other sign (noise, a radius error) would
+        # book a slip *gain* and push η_δ above 1.  Such a wheel is booked with zero slip.
+        slip = np.where(slip * force >= 0.0, slip, 0.0)
         loads = np.where(np.isfinite(estimate.normal_load_n), estimate.normal_load_n, 0.0)
         balance = power_balance(force, slip, estimate.speed_mps, self._f * loads,
                                 v.efficiency_positive, v.efficiency_negative, v.energy)

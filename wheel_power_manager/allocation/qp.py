@@ -30,6 +30,8 @@ divided by max(V_x, floor): the split is well defined down to standstill.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -162,21 +164,30 @@ class OptimalAllocator:
         note = ""
         f1 = f0
         ev1 = ev0
+        # Up to LOOP_MAX_WHEELS the per-wheel vector work around each QP runs on Python
+        # floats (one numpy call costs as much as ~30 float operations on short arrays).
+        loop = n <= CycleLossModel.LOOP_MAX_WHEELS
         parts = BoundParts(problem, s.peak_margin)
         bounds = parts.bounds(_power_lin(f0, ev0))
         power_ok = self._within(f0, bounds)
         have_good = False
         for iterations in range(1, s.max_relinearisations + 1):
             target = _clip_float(problem.required_force_n, bounds)
-            h_p, h_m = self._curvatures(ev0, f_ref)
-            p0 = np.maximum(f0, 0.0) / f_ref
-            m0 = np.maximum(-f0, 0.0) / f_ref
-            h_yaw = s.yaw_weight * 0.5 * (float(h_p.sum()) / n + float(h_m.sum()) / n)
-            px = np.concatenate((h_p, h_m, (1.0, h_yaw)))
-            q = np.concatenate((ev0.pos_grad - h_p * p0, ev0.neg_grad - h_m * m0, (0.0, 0.0)))
+            if loop:
+                h_p, h_m, px, q = _qp_vectors_loop(ev0, f0, f_ref, s.yaw_weight)
+            else:
+                h_p, h_m = self._curvatures(ev0, f_ref)
+                p0 = np.maximum(f0, 0.0) / f_ref
+                m0 = np.maximum(-f0, 0.0) / f_ref
+                h_yaw = s.yaw_weight * 0.5 * (float(h_p.sum()) / n + float(h_m.sum()) / n)
+                px = np.concatenate((h_p, h_m, (1.0, h_yaw)))
+                q = np.concatenate((ev0.pos_grad - h_p * p0, ev0.neg_grad - h_m * m0,
+                                    (0.0, 0.0)))
             lo_l, hi_l = self._row_bounds(problem, bounds, target, f_ref, y_ref)
             excess = problem.required_force_n - target
             if excess != 0.0:
+                p0 = np.maximum(f0, 0.0) / f_ref
+                m0 = np.maximum(-f0, 0.0) / f_ref
                 # Exact penalty on the unallocated force: a price above every wheel's
                 # marginal loss at its bound makes the QP deliver all it can.
                 a_hi = np.maximum(bounds.upper_n, 0.0) / f_ref
@@ -193,14 +204,17 @@ class OptimalAllocator:
             if status not in _ACCEPTED or x is None or not np.isfinite(x).all():
                 return fallback_result(problem, s, f"OSQP status '{res.status}'",
                                        solve_time_us=solve_us, iterations=iterations)
-            f1 = (x[:n] - x[n:2 * n]) * f_ref
             # An unfinished ADMM iterate (OSQP stopped early, or far outside its box) is not
             # a point to linearise at: solve again from the same model (OSQP resumes from its
             # iterate).  Only on the last pass is it projected and used.
             unfinished = status in (7, 8)
-            far = self._outside_bounds(f1, bounds, f_ref)
-            f1 = np.minimum(np.maximum(f1, bounds.lower_n), bounds.upper_n)
-            f1 = _repair_sum(f1, bounds, target, 1.0 / np.where(f1 >= 0.0, h_p, h_m))
+            if loop:
+                f1, far = self._project_loop(x, bounds, target, f_ref, h_p, h_m)
+            else:
+                f1 = (x[:n] - x[n:2 * n]) * f_ref
+                far = self._outside_bounds(f1, bounds, f_ref)
+                f1 = np.minimum(np.maximum(f1, bounds.lower_n), bounds.upper_n)
+                f1 = _repair_sum(f1, bounds, target, 1.0 / np.where(f1 >= 0.0, h_p, h_m))
             if unfinished or far is not None:
                 note = f"; QP {iterations} unfinished ({far or res.status}), resumed"
                 if iterations < s.max_relinearisations:
@@ -288,8 +302,6 @@ class OptimalAllocator:
 
     def _row_bounds(self, problem: AllocationProblem, bounds: ForceBounds, target: float,
                     f_ref: float, y_ref: float) -> tuple[FloatArray, FloatArray]:
-        lo = bounds.lower_n / f_ref
-        hi = bounds.upper_n / f_ref
         demand = problem.required_force_n / f_ref
         excess = demand - target / f_ref
         mz = problem.yaw_moment_nm
@@ -297,6 +309,16 @@ class OptimalAllocator:
         slack_m = (-_INF, _INF) if mz is not None else (0.0, 0.0)
         # e_F: pinned to 0 when the demand is feasible, else free on the side of the excess.
         slack_f = (0.0, _INF) if excess > 0.0 else (-_INF, 0.0) if excess < 0.0 else (0.0, 0.0)
+        if self._n <= CycleLossModel.LOOP_MAX_WHEELS:
+            lo_f = [v / f_ref for v in bounds.lower_n.tolist()]
+            hi_f = [v / f_ref for v in bounds.upper_n.tolist()]
+            low_f = [demand, yaw_l, *lo_f, *([0.0] * (2 * self._n)), slack_f[0], slack_m[0]]
+            # ``v if not v < 0 else 0`` is np.maximum(v, 0.0) on a float (NaN and -0.0 kept).
+            up_f = [demand, yaw_u, *hi_f, *[v if not v < 0.0 else 0.0 for v in hi_f],
+                    *[-v if not -v < 0.0 else 0.0 for v in lo_f], slack_f[1], slack_m[1]]
+            return np.array(low_f, dtype=float), np.array(up_f, dtype=float)
+        lo = bounds.lower_n / f_ref
+        hi = bounds.upper_n / f_ref
         low = np.concatenate(((demand, yaw_l), lo, np.zeros(2 * self._n),
                               (slack_f[0], slack_m[0])))
         up = np.concatenate(((demand, yaw_u), hi, np.maximum(hi, 0.0), np.maximum(-lo, 0.0),
@@ -316,6 +338,35 @@ class OptimalAllocator:
             return (f"QP result outside the bounds at wheel {i}: {force[i]:.1f} N not in "
                     f"[{bounds.lower_n[i]:.1f}, {bounds.upper_n[i]:.1f}]")
         return None
+
+    def _project_loop(self, x: FloatArray, bounds: ForceBounds, target: float, f_ref: float,
+                      h_p: FloatArray, h_m: FloatArray) -> tuple[FloatArray, str | None]:
+        """The QP iterate as wheel forces, checked against its box (:meth:`_outside_bounds`),
+        projected onto it and its Σ F repaired (:func:`_repair_sum`), on Python floats."""
+        n = self._n
+        xs = x.tolist()
+        lows = bounds.lower_n.tolist()
+        highs = bounds.upper_n.tolist()
+        tol = self._s.bound_tolerance_n + self._s.iterate_tolerance * f_ref
+        raw = [(xs[i] - xs[n + i]) * f_ref for i in range(n)]
+        far: str | None = None
+        worst_i = -1
+        worst = 0.0
+        proj: list[float] = []
+        for i, (f, lo, hi) in enumerate(zip(raw, lows, highs, strict=True)):
+            over = f - hi
+            under = lo - f
+            w = (over if over >= under else under) - tol
+            if w > 0.0 and (worst_i < 0 or w > worst):
+                worst_i, worst = i, w
+            proj.append(min(max(f, lo), hi))
+        if worst_i >= 0:
+            i = worst_i
+            far = (f"QP result outside the bounds at wheel {i}: {raw[i]:.1f} N not in "
+                   f"[{lows[i]:.1f}, {highs[i]:.1f}]")
+        weight = [1.0 / (hp if f >= 0.0 else hm)
+                  for f, hp, hm in zip(proj, h_p.tolist(), h_m.tolist(), strict=True)]
+        return np.array(_repair_sum_loop(proj, lows, highs, target, weight), dtype=float), far
 
     def _within(self, force: FloatArray, bounds: ForceBounds) -> bool:
         # Per wheel on Python floats (three calls a cycle; NaN compares False: not within).
@@ -384,6 +435,63 @@ def _clip_float(value: float, bounds: ForceBounds) -> float:
 def _power_lin(force: FloatArray, ev: BranchModel) -> PowerLinearisation:
     return PowerLinearisation(np.maximum(force, 0.0), ev.pos_power_n, ev.pos_dpower,
                               np.maximum(-force, 0.0), ev.neg_power_n, ev.neg_dpower)
+
+
+def _qp_vectors_loop(ev: BranchModel, f0: FloatArray, f_ref: float, yaw_weight: float
+                     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Curvatures (:meth:`OptimalAllocator._curvatures`), the OSQP diagonal ``Px`` and the
+    linear term ``q`` at ``f0``, on Python floats.  Returns (h_p, h_m, Px, q)."""
+    n = f0.shape[0]
+    hp_l: list[float] = []
+    hm_l: list[float] = []
+    qp_l: list[float] = []
+    qm_l: list[float] = []
+    for f, pc, nc, pg, ng in zip(f0.tolist(), ev.pos_curv.tolist(), ev.neg_curv.tolist(),
+                                 ev.pos_grad.tolist(), ev.neg_grad.tolist(), strict=True):
+        # fmin(fmax(c f_ref, 1e-6), 1e12): NaN maps to the floor, inf to the ceiling.
+        hp = pc * f_ref
+        hp = hp if hp > 1e-6 else 1e-6
+        hp = hp if hp < 1e12 else 1e12
+        hm = nc * f_ref
+        hm = hm if hm > 1e-6 else 1e-6
+        hm = hm if hm < 1e12 else 1e12
+        p0 = (f if f > 0.0 else 0.0) / f_ref
+        m0 = (-f if -f > 0.0 else 0.0) / f_ref
+        hp_l.append(hp)
+        hm_l.append(hm)
+        qp_l.append(pg - hp * p0)
+        qm_l.append(ng - hm * m0)
+    h_yaw = yaw_weight * 0.5 * (sum(hp_l) / n + sum(hm_l) / n)
+    px = np.array([*hp_l, *hm_l, 1.0, h_yaw], dtype=float)
+    q = np.array([*qp_l, *qm_l, 0.0, 0.0], dtype=float)
+    return px[:n], px[n:2 * n], px, q
+
+
+def _repair_sum_loop(force: list[float], lower: list[float], upper: list[float],
+                     target: float, weight: list[float]) -> list[float]:
+    """:func:`_repair_sum` on Python floats (same passes, same order per wheel)."""
+    f = list(force)
+    w = [v if (math.isfinite(v) and v > 0.0) else 0.0 for v in weight]
+    n = len(f)
+    for _ in range(n + 2):
+        r = target - sum(f)
+        if abs(r) <= 1e-9 * (1.0 + abs(target)):
+            break
+        up = r > 0.0
+        room = ([hi - fi for fi, hi in zip(f, upper, strict=True)] if up
+                else [fi - lo for fi, lo in zip(f, lower, strict=True)])
+        ww = [wi if ri > 0.0 else 0.0 for wi, ri in zip(w, room, strict=True)]
+        total = sum(ww)
+        if total <= 0.0:
+            ww = [1.0 if ri > 0.0 else 0.0 for ri in room]
+            total = sum(ww)
+            if total <= 0.0:
+                break
+        a = abs(r)
+        sgn = 1.0 if up else -1.0
+        f = [fi + sgn * min(a * wi / total, ri if ri > 0.0 else 0.0)
+             for fi, wi, ri in zip(f, ww, room, strict=True)]
+    return f
 
 
 def _repair_sum(force: FloatArray, bounds: ForceBounds, target: float,

@@ -267,6 +267,11 @@ class WheelStateEstimator:
         bank = self._bank
         a = float(self._speed.x[IDX_ACCEL])
         a_var = float(self._speed.p[IDX_ACCEL, IDX_ACCEL])
+        if self._n <= LOOP_MAX_WHEELS and all_true(known):
+            got = _forces_loop(torque, radius, inertia, bank.omega_dot, bank.p22, a, a_var,
+                               s.torque_noise_nm)
+            if got is not None:
+                return got
         rolling = a / radius
         own = np.abs(bank.omega_dot - rolling) > 3.0 * np.sqrt(bank.p22) + 2.0
         if np.count_nonzero(own):
@@ -383,13 +388,17 @@ class WheelStateEstimator:
         loads = self._loads.loads_n
         radius = self._radius.radius_m
         bank = self._bank
-        vw = bank.omega * radius / factor
-        den = np.maximum(np.abs(vw), s.slip_speed_floor_mps)
-        slip = slip_ratio(v, vw, s.slip_speed_floor_mps)
         # δs = −(δV − V δε)/(ω r̂): the speed and the common radius errors partly cancel.
         common = float(p[0, 0]) - 2.0 * v * float(p[0, 4]) + v * v * float(p[4, 4])
-        slip_var = (common + vw * vw * (bank.p11 / np.maximum(bank.omega ** 2, 1e-6)
-                                        + self._radius.var)) / (den * den)
+        if self._n <= LOOP_MAX_WHEELS:
+            slip, slip_var = _slip_loop(v, bank.omega, radius, factor, bank.p11,
+                                        self._radius.var, common, s.slip_speed_floor_mps)
+        else:
+            vw = bank.omega * radius / factor
+            den = np.maximum(np.abs(vw), s.slip_speed_floor_mps)
+            slip = slip_ratio(v, vw, s.slip_speed_floor_mps)
+            slip_var = (common + vw * vw * (bank.p11 / np.maximum(bank.omega ** 2, 1e-6)
+                                            + self._radius.var)) / (den * den)
         valid = self._gate.valid & bank.initialised
         if not all_true(valid):
             if slip_m is not None and slip_m_var is not None:
@@ -422,3 +431,41 @@ class WheelStateEstimator:
         if self._last is None:
             return prior_estimate(self._v, self._terrain, tuple(warnings))
         return replace(self._last, warnings=tuple(warnings) + self._last.warnings)
+
+
+#: Up to this many wheels the per-wheel chains run on Python floats: one numpy call on a
+#: short array costs about as much as 30 float operations.
+LOOP_MAX_WHEELS = 16
+
+
+def _slip_loop(v: float, omega: FloatArray, radius: FloatArray, factor: FloatArray,
+               p11: FloatArray, radius_var: FloatArray, common: float,
+               floor_mps: float) -> tuple[FloatArray, FloatArray]:
+    """Slip (:func:`slip_ratio`) and its variance per wheel on Python floats: the same
+    formulas in the same order as the vectorised lines in ``_finish``."""
+    slip: list[float] = []
+    var: list[float] = []
+    for o, r, c, q11, rv in zip(omega.tolist(), radius.tolist(), factor.tolist(),
+                                p11.tolist(), radius_var.tolist(), strict=True):
+        vw = o * r / c
+        den = max(abs(vw), floor_mps)  # NaN stays NaN, as in np.maximum
+        slip.append(min(max((vw - v) / den, -1.0), 1.0))
+        var.append((common + vw * vw * (q11 / max(o * o, 1e-6) + rv)) / (den * den))
+    return np.array(slip, dtype=float), np.array(var, dtype=float)
+
+
+def _forces_loop(torque: FloatArray, radius: FloatArray, inertia: FloatArray,
+                 omega_dot: FloatArray, p22: FloatArray, a: float, a_var: float,
+                 torque_noise_nm: float) -> tuple[FloatArray, FloatArray] | None:
+    """``_forces`` for the usual cycle (every torque known, no wheel on its own ω̇) on
+    Python floats; None when a wheel leaves the rolling line (the vector path handles it)."""
+    f: list[float] = []
+    var: list[float] = []
+    for tq, r, j, wd, q22 in zip(torque.tolist(), radius.tolist(), inertia.tolist(),
+                                 omega_dot.tolist(), p22.tolist(), strict=True):
+        rolling = a / r
+        if not q22 >= 0.0 or abs(wd - rolling) > 3.0 * math.sqrt(q22) + 2.0:
+            return None  # (a NaN variance goes to the vector path too)
+        f.append((tq - j * rolling) / r)
+        var.append((torque_noise_nm / r) ** 2 + (j / r) ** 2 * (a_var / (r * r)))
+    return np.array(f, dtype=float), np.array(var, dtype=float)

@@ -129,6 +129,8 @@ def run_replay(opts: ReplayOptions,
             strategy=opts.strategy, baselines=opts.baselines, demand=demand,
             pipeline=PipelineSettings(strategy=opts.strategy,
                                       control_rate_hz=opts.control_rate_hz,
+                                      # open loop: the recording never saw our commands
+                                      closed_loop=False,
                                       allocator=deterministic_allocator_settings()))
         log = CycleLog(vehicle, settings.strategies,
                        out / "report" / "cycles.csv" if out is not None else None)

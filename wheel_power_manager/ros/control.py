@@ -83,14 +83,8 @@ class ControlLoop:
         t_s = self.now_s()
         if t_s - self._last_step_s < 0.9 * self.period_s:
             return
-        if self.wheel_samples == 0:
-            # Nothing to estimate from yet: stepping the pipeline would initialise the
-            # estimator from an empty frame (it then distrusts the first real samples).
-            # The drives get zero, the diagnostics say why.
-            self._last_step_s = t_s
-            self.send_zero(t_s, reason="no wheel states yet")
-            self.publish_diagnostics(t_s)
-            return
+        # Before the first wheel state the pipeline runs on its prior and its gate holds zero
+        # ("wheel states stale"): every command, even this one, comes from the pipeline.
         self.step(t_s, None)
 
     def step(self, t_s: float, frame: SensorFrame | None) -> None:
