@@ -12,6 +12,7 @@ from wheel_power_manager.allocation.qp import (
     _repair_sum,
     _repair_sum_loop,
 )
+from wheel_power_manager.allocation.result import saturation_flags
 from wheel_power_manager.allocation.wheel_loss import BranchModel
 
 
@@ -94,3 +95,23 @@ def test_projection_loop_equals_the_vectorised_steps() -> None:
             n_far += far is not None
             assert np.allclose(got, want, rtol=1e-12, atol=1e-9 * (1.0 + abs(target)))
     assert 0 < n_far < 240  # both outcomes of the box check were exercised
+
+
+def test_saturation_flags_loop_equals_the_vectorised_form() -> None:
+    rng = np.random.default_rng(21)
+    hits = 0
+    for n in (1, 8, 16):
+        for _ in range(200):
+            b = _bounds(rng, n)
+            f = np.where(rng.random(n) < 0.3, b.upper_n,
+                         np.where(rng.random(n) < 0.3, b.lower_n,
+                                  rng.uniform(b.lower_n, b.upper_n)))
+            f = f + rng.normal(0.0, 1e-3, n)
+            got = saturation_flags(f, b, 0.01)
+            span = np.maximum(b.upper_n - b.lower_n, 1.0)
+            tol = 0.01 * span + 1e-6
+            want = (((b.upper_n > tol) & (f >= b.upper_n - tol))
+                    | ((np.abs(b.lower_n) > tol) & (f <= b.lower_n + tol)))
+            assert got.dtype == np.bool_ and np.array_equal(got, want)
+            hits += int(got.sum())
+    assert hits > 0

@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from wheel_power_manager.estimation.estimator import _forces_loop, _slip_loop
+from wheel_power_manager.estimation.estimator import (
+    _equivalent_speed_loop,
+    _forces_loop,
+    _slip_loop,
+)
 from wheel_power_manager.estimation.wheels import slip_ratio
 
 
@@ -28,7 +32,7 @@ def test_slip_loop_equals_the_vectorised_lines() -> None:
             e_slip = slip_ratio(v, vw, floor)
             e_var = (common + vw * vw * (p11 / np.maximum(omega ** 2, 1e-6) + rvar)) / (den * den)
             assert np.array_equal(slip, e_slip)
-            assert np.allclose(var, e_var, rtol=1e-15, atol=0.0)
+            assert np.array_equal(var, e_var)
             assert np.all(np.abs(slip) <= 1.0)
 
 
@@ -57,5 +61,24 @@ def test_forces_loop_equals_the_vectorised_lines_or_declines() -> None:
             e_f = (torque - inertia * rolling) / radius
             e_var = (noise / radius) ** 2 + (inertia / radius) ** 2 * (a_var / (radius * radius))
             assert np.array_equal(f, e_f)
-            assert np.allclose(var, e_var, rtol=1e-15, atol=0.0)
+            assert np.array_equal(var, e_var)
     assert 0 < declined < 400  # both branches were exercised
+
+
+def test_equivalent_speed_loop_equals_the_vectorised_lines() -> None:
+    rng = np.random.default_rng(6)
+    for n in (1, 8, 16):
+        for _ in range(100):
+            v_wheel = rng.uniform(-2.0, 30.0, n)
+            v_wheel[rng.random(n) < 0.2] = np.nan  # no sample this cycle
+            r_eff = rng.uniform(0.3, 0.6, n)
+            slip_m = rng.uniform(-0.3, 0.3, n)
+            slip_m_var = rng.uniform(0.0, 1e-3, n)
+            rvar = rng.uniform(0.0, 1e-3, n)
+            v_eq, var = _equivalent_speed_loop(v_wheel, r_eff, slip_m, slip_m_var, rvar, 0.05)
+            one_minus = 1.0 - slip_m
+            e_v = v_wheel * one_minus
+            e_var = v_wheel * v_wheel * (slip_m_var + rvar) + (r_eff * 0.05 * one_minus) ** 2
+            assert np.array_equal(v_eq, e_v, equal_nan=True)
+            assert np.array_equal(var, e_var, equal_nan=True)
+            assert np.array_equal(np.isnan(var), np.isnan(v_wheel))

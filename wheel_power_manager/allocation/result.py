@@ -16,11 +16,21 @@ from .problem import (
     power_safe_forces,
 )
 from .settings import AllocatorSettings
-from .wheel_loss import wheel_loss_w
+from .wheel_loss import CycleLossModel, wheel_loss_w
+
+LOOP_MAX_WHEELS = CycleLossModel.LOOP_MAX_WHEELS
 
 
 def saturation_flags(force_n: FloatArray, bounds: ForceBounds, fraction: float) -> BoolArray:
     """True where a wheel sits on its upper bound (> 0) or on a non-zero lower bound."""
+    if force_n.shape[0] <= LOOP_MAX_WHEELS:
+        # The same tests wheel by wheel on Python floats (seven numpy calls otherwise).
+        flags: list[bool] = []
+        for f, lo, hi in zip(force_n.tolist(), bounds.lower_n.tolist(),
+                             bounds.upper_n.tolist(), strict=True):
+            tol = fraction * max(hi - lo, 1.0) + 1e-6
+            flags.append((hi > tol and f >= hi - tol) or (abs(lo) > tol and f <= lo + tol))
+        return np.array(flags, dtype=bool)
     span = np.maximum(bounds.upper_n - bounds.lower_n, 1.0)
     tol = fraction * span + 1e-6
     at_hi = (bounds.upper_n > tol) & (force_n >= bounds.upper_n - tol)

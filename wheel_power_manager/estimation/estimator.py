@@ -195,10 +195,15 @@ class WheelStateEstimator:
             z = (float(force_circ.sum()) - float(rr.sum()) - drag) / m
             var = s.force_balance_noise_mps2 ** 2 + float(force_var.sum()) / (m * m)
             rows.append(ScalarMeasurement((0.0, 1.0, 1.0, 0.0, 0.0), z, var))
-        one_minus = 1.0 - slip_m
-        v_eq = v_wheel_raw * one_minus
-        v_eq_var = (v_wheel_raw * v_wheel_raw * (slip_m_var + self._radius.var)
-                    + (r_eff * s.wheel_speed_noise_radps * one_minus) ** 2)
+        if self._n <= LOOP_MAX_WHEELS:
+            v_eq, v_eq_var = _equivalent_speed_loop(v_wheel_raw, r_eff, slip_m, slip_m_var,
+                                                    self._radius.var,
+                                                    s.wheel_speed_noise_radps)
+        else:
+            one_minus = 1.0 - slip_m
+            v_eq = v_wheel_raw * one_minus
+            v_eq_var = (v_wheel_raw * v_wheel_raw * (slip_m_var + self._radius.var)
+                        + (r_eff * s.wheel_speed_noise_radps * one_minus) ** 2)
         row = self._fuse_wheels(good, v_eq, v_eq_var, v_pred, warnings)
         if row is not None:
             rows.append(row)
@@ -467,5 +472,23 @@ def _forces_loop(torque: FloatArray, radius: FloatArray, inertia: FloatArray,
         if not q22 >= 0.0 or abs(wd - rolling) > 3.0 * math.sqrt(q22) + 2.0:
             return None  # (a NaN variance goes to the vector path too)
         f.append((tq - j * rolling) / r)
-        var.append((torque_noise_nm / r) ** 2 + (j / r) ** 2 * (a_var / (r * r)))
+        tn = torque_noise_nm / r
+        jr = j / r
+        var.append(tn * tn + jr * jr * (a_var / (r * r)))  # x * x: numpy's ** 2
     return np.array(f, dtype=float), np.array(var, dtype=float)
+
+
+def _equivalent_speed_loop(v_wheel: FloatArray, r_eff: FloatArray, slip_m: FloatArray,
+                           slip_m_var: FloatArray, radius_var: FloatArray,
+                           noise_radps: float) -> tuple[FloatArray, FloatArray]:
+    """Each wheel's vehicle-speed equivalent ``ω r (1 − s_model)`` and its variance, m/s
+    and m²/s², on Python floats (NaN where the wheel has no sample, as in the vector form)."""
+    v_eq: list[float] = []
+    var: list[float] = []
+    for vw, re, sm, smv, rv in zip(v_wheel.tolist(), r_eff.tolist(), slip_m.tolist(),
+                                   slip_m_var.tolist(), radius_var.tolist(), strict=True):
+        one_minus = 1.0 - sm
+        v_eq.append(vw * one_minus)
+        e = re * noise_radps * one_minus
+        var.append(vw * vw * (smv + rv) + e * e)
+    return np.array(v_eq, dtype=float), np.array(var, dtype=float)
