@@ -28,11 +28,10 @@ lines are counted in :attr:`CanMap.stats` and skipped.
 from __future__ import annotations
 
 import math
-import re
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO, cast
+from typing import Any
 
 import can
 import cantools
@@ -41,6 +40,8 @@ import numpy.typing as npt
 import yaml
 
 from wheel_power_manager.errors import ConfigError
+
+from .dbc import load_dbc
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -68,45 +69,6 @@ _BINDING_KEYS = {
     "message", "signal", "wheel", "wheels", "unit", "scale", "offset", "min", "max",
     "fault_signal", "ok_values", "radius_m",
 }
-
-
-def load_dbc(path: str | Path) -> cantools.database.can.Database:
-    """Load a DBC file with cantools, tolerating the quirks of real-world (opendbc) files.
-
-    Tries strict parsing first, then ``strict=False`` (overlapping signals, odd ranges), then
-    removes the ``VAL_`` lines cantools names as unused (value tables for signals that do not
-    exist) and parses again. Raises :class:`ConfigError` if the file still does not load.
-    """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise ConfigError(str(p), "dbc", f"cannot read DBC file: {exc}") from exc
-    last: Exception | None = None
-    for strict in (True, False):
-        try:
-            return _parse_dbc(text, strict)
-        except Exception as exc:  # cantools raises several unrelated types
-            last = exc
-    stray = re.findall(r"VAL_ (\d+) (\w+)", str(last))
-    if stray:
-        keep = []
-        for line in text.splitlines():
-            if any(re.match(rf"\s*VAL_\s+{fid}\s+{sig}\s", line) for fid, sig in stray):
-                continue  # value table for a signal the file does not define
-            keep.append(line)
-        try:
-            return _parse_dbc("\n".join(keep), False)
-        except Exception as exc:
-            last = exc
-    raise ConfigError(str(p), "dbc", f"cannot parse DBC: {last}")
-
-
-def _parse_dbc(text: str, strict: bool) -> cantools.database.can.Database:
-    db = cantools.database.load_string(text, database_format="dbc", strict=strict)
-    if not isinstance(db, cantools.database.can.Database):
-        raise TypeError("not a CAN database")
-    return db
 
 
 @dataclass(frozen=True)
@@ -440,56 +402,8 @@ class _Ctx:
         return tuple(out)
 
 
-# --------------------------------------------------------------------------- logs
+# Log reading lives in can_log.py; imported here for callers of the one-module API.
+from .can_log import iter_decoded_log, iter_log_messages  # noqa: E402
 
-
-def iter_log_messages(log_path: str | Path, stats: DecodeStats | None = None
-                      ) -> Iterator[can.Message]:
-    """Frames of a candump ``-L`` (.log), .asc or .blf file, through ``can.LogReader``.
-
-    A malformed line in a candump log is counted in ``stats.malformed_lines`` and skipped
-    (the reader is restarted on the same open file after the bad line). For .asc/.blf a
-    reader error ends the iteration (counted), since those readers keep state across lines.
-    """
-    p = Path(log_path)
-    st = stats if stats is not None else DecodeStats()
-    if not p.is_file():
-        raise ConfigError(str(p), "<file>", "log file not found")
-    if p.suffix.lower() == ".log":
-        with p.open("r", encoding="utf-8", errors="replace") as fh:
-            while True:
-                reader = can.io.CanutilsLogReader(cast(TextIO, _NoClose(fh)))
-                try:
-                    yield from reader
-                    return
-                except (ValueError, IndexError, TypeError):
-                    st.malformed_lines += 1  # the bad line is consumed; carry on after it
-    else:
-        any_reader = can.LogReader(str(p))
-        try:
-            yield from any_reader
-        except Exception:  # a truncated/corrupt binary log ends the replay, it is counted
-            st.malformed_lines += 1
-        finally:
-            any_reader.stop()
-
-
-class _NoClose:
-    """A view of an open text file that the log reader may 'close' without closing it."""
-
-    def __init__(self, fh: TextIO) -> None:
-        self._fh = fh
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._fh)
-
-    def close(self) -> None:
-        pass  # the owner closes the real file
-
-
-def iter_decoded_log(log_path: str | Path, can_map: CanMap) -> Iterator[DecodedSignals]:
-    """Decoded frames of a log, in file order; skipped frames are counted in ``can_map.stats``."""
-    for msg in iter_log_messages(log_path, can_map.stats):
-        out = can_map.decode(msg)
-        if out is not None:
-            yield out
+__all__ = ["CanMap", "DecodeStats", "DecodedSignals", "can_map_from_dict", "iter_decoded_log",
+           "iter_log_messages", "load_can_map", "load_dbc"]
