@@ -5,11 +5,8 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.wpm-installed
-# Core = the pure layers (no ROS, no CAN, no bags): ruff and mypy must be clean on them.
-CORE := wheel_power_manager/core wheel_power_manager/config.py wheel_power_manager/errors.py \
-        wheel_power_manager/diagnostics.py wheel_power_manager/safety.py \
-        wheel_power_manager/pipeline.py wheel_power_manager/allocation \
-        wheel_power_manager/estimation
+# mypy --strict on the whole product (the pure core and the I/O and ROS layers alike).
+CORE := wheel_power_manager msg_adapters
 PYTEST_ARGS ?=
 
 .PHONY: venv demo test lint unit vcan bench clean

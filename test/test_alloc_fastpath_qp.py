@@ -6,12 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from wheel_power_manager.allocation.problem import ForceBounds
-from wheel_power_manager.allocation.qp import (
-    OptimalAllocator,
-    _qp_vectors_loop,
-    _repair_sum,
-    _repair_sum_loop,
-)
+from wheel_power_manager.allocation.qp import OptimalAllocator, _repair_sum
+from wheel_power_manager.allocation.qp_loops import qp_vectors_loop, repair_sum_loop
 from wheel_power_manager.allocation.result import saturation_flags
 from wheel_power_manager.allocation.wheel_loss import BranchModel
 
@@ -42,7 +38,7 @@ def test_qp_vectors_equal_the_vectorised_ones() -> None:
             f0 = rng.uniform(-4e3, 4e3, n)
             f0[rng.random(n) < 0.2] = 0.0
             f_ref = float(rng.uniform(1.0, 5e3))
-            h_p, h_m, px, q = _qp_vectors_loop(ev, f0, f_ref, 50.0)
+            h_p, h_m, px, q = qp_vectors_loop(ev, f0, f_ref, 50.0)
             e_hp, e_hm = OptimalAllocator._curvatures(ev, f_ref)
             p0 = np.maximum(f0, 0.0) / f_ref
             m0 = np.maximum(-f0, 0.0) / f_ref
@@ -65,7 +61,7 @@ def test_repair_loop_equals_the_vectorised_one() -> None:
             w = rng.uniform(0.0, 2.0, n)
             w[rng.random(n) < 0.2] = 0.0
             w[rng.random(n) < 0.1] = np.inf
-            got = np.array(_repair_sum_loop(f.tolist(), b.lower_n.tolist(), b.upper_n.tolist(),
+            got = np.array(repair_sum_loop(f.tolist(), b.lower_n.tolist(), b.upper_n.tolist(),
                                             target, w.tolist()))
             want = _repair_sum(f, b, target, w)
             assert np.allclose(got, want, rtol=1e-12, atol=1e-9 * (1.0 + abs(target)))

@@ -30,8 +30,6 @@ divided by max(V_x, floor): the split is well defined down to standstill.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import scipy.sparse as sp
 
@@ -49,6 +47,7 @@ from .problem import (
     power_safe_forces,
     tyres_of,
 )
+from .qp_loops import qp_vectors_loop, repair_sum_loop
 from .result import build_result, fallback_result
 from .settings import AllocatorSettings
 from .wheel_loss import BranchModel, CycleLossModel
@@ -174,7 +173,7 @@ class OptimalAllocator:
         for iterations in range(1, s.max_relinearisations + 1):
             target = _clip_float(problem.required_force_n, bounds)
             if loop:
-                h_p, h_m, px, q = _qp_vectors_loop(ev0, f0, f_ref, s.yaw_weight)
+                h_p, h_m, px, q = qp_vectors_loop(ev0, f0, f_ref, s.yaw_weight)
             else:
                 h_p, h_m = self._curvatures(ev0, f_ref)
                 p0 = np.maximum(f0, 0.0) / f_ref
@@ -366,7 +365,7 @@ class OptimalAllocator:
                    f"[{lows[i]:.1f}, {highs[i]:.1f}]")
         weight = [1.0 / (hp if f >= 0.0 else hm)
                   for f, hp, hm in zip(proj, h_p.tolist(), h_m.tolist(), strict=True)]
-        return np.array(_repair_sum_loop(proj, lows, highs, target, weight), dtype=float), far
+        return np.array(repair_sum_loop(proj, lows, highs, target, weight), dtype=float), far
 
     def _within(self, force: FloatArray, bounds: ForceBounds) -> bool:
         # Per wheel on Python floats (three calls a cycle; NaN compares False: not within).
@@ -435,63 +434,6 @@ def _clip_float(value: float, bounds: ForceBounds) -> float:
 def _power_lin(force: FloatArray, ev: BranchModel) -> PowerLinearisation:
     return PowerLinearisation(np.maximum(force, 0.0), ev.pos_power_n, ev.pos_dpower,
                               np.maximum(-force, 0.0), ev.neg_power_n, ev.neg_dpower)
-
-
-def _qp_vectors_loop(ev: BranchModel, f0: FloatArray, f_ref: float, yaw_weight: float
-                     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Curvatures (:meth:`OptimalAllocator._curvatures`), the OSQP diagonal ``Px`` and the
-    linear term ``q`` at ``f0``, on Python floats.  Returns (h_p, h_m, Px, q)."""
-    n = f0.shape[0]
-    hp_l: list[float] = []
-    hm_l: list[float] = []
-    qp_l: list[float] = []
-    qm_l: list[float] = []
-    for f, pc, nc, pg, ng in zip(f0.tolist(), ev.pos_curv.tolist(), ev.neg_curv.tolist(),
-                                 ev.pos_grad.tolist(), ev.neg_grad.tolist(), strict=True):
-        # fmin(fmax(c f_ref, 1e-6), 1e12): NaN maps to the floor, inf to the ceiling.
-        hp = pc * f_ref
-        hp = hp if hp > 1e-6 else 1e-6
-        hp = hp if hp < 1e12 else 1e12
-        hm = nc * f_ref
-        hm = hm if hm > 1e-6 else 1e-6
-        hm = hm if hm < 1e12 else 1e12
-        p0 = (f if f > 0.0 else 0.0) / f_ref
-        m0 = (-f if -f > 0.0 else 0.0) / f_ref
-        hp_l.append(hp)
-        hm_l.append(hm)
-        qp_l.append(pg - hp * p0)
-        qm_l.append(ng - hm * m0)
-    h_yaw = yaw_weight * 0.5 * (sum(hp_l) / n + sum(hm_l) / n)
-    px = np.array([*hp_l, *hm_l, 1.0, h_yaw], dtype=float)
-    q = np.array([*qp_l, *qm_l, 0.0, 0.0], dtype=float)
-    return px[:n], px[n:2 * n], px, q
-
-
-def _repair_sum_loop(force: list[float], lower: list[float], upper: list[float],
-                     target: float, weight: list[float]) -> list[float]:
-    """:func:`_repair_sum` on Python floats (same passes, same order per wheel)."""
-    f = list(force)
-    w = [v if (math.isfinite(v) and v > 0.0) else 0.0 for v in weight]
-    n = len(f)
-    for _ in range(n + 2):
-        r = target - sum(f)
-        if abs(r) <= 1e-9 * (1.0 + abs(target)):
-            break
-        up = r > 0.0
-        room = ([hi - fi for fi, hi in zip(f, upper, strict=True)] if up
-                else [fi - lo for fi, lo in zip(f, lower, strict=True)])
-        ww = [wi if ri > 0.0 else 0.0 for wi, ri in zip(w, room, strict=True)]
-        total = sum(ww)
-        if total <= 0.0:
-            ww = [1.0 if ri > 0.0 else 0.0 for ri in room]
-            total = sum(ww)
-            if total <= 0.0:
-                break
-        a = abs(r)
-        sgn = 1.0 if up else -1.0
-        f = [fi + sgn * min(a * wi / total, ri if ri > 0.0 else 0.0)
-             for fi, wi, ri in zip(f, ww, room, strict=True)]
-    return f
 
 
 def _repair_sum(force: FloatArray, bounds: ForceBounds, target: float,

@@ -33,6 +33,14 @@ from .gating import (
 from .loads import LoadEstimator
 from .settings import EstimatorSettings
 from .speed import IDX_ACCEL, IDX_GRADE, IDX_SPEED, ScalarMeasurement, SpeedFilter
+from .wheel_loops import (
+    LOOP_MAX_WHEELS,
+    equivalent_speed_loop,
+    forces_loop,
+    fuse_loop,
+    jump_loop,
+    slip_loop,
+)
 from .wheels import ContactGeometry, RadiusCalibration, WheelRateBank, slip_ratio
 
 _REACQUIRE_CYCLES = 5
@@ -155,8 +163,12 @@ class WheelStateEstimator:
         v_std = math.sqrt(speed.speed_var)
         bank = self._bank
         nu, s_nu = bank.innovation(omega)
-        jump = fresh & bank.initialised & (
-            np.abs(nu) > s.wheel_gate_sigma * np.sqrt(s_nu) + s.max_wheel_accel_radps2 * dt)
+        jump = (jump_loop(fresh, bank.initialised, nu, s_nu, s.wheel_gate_sigma,
+                           s.max_wheel_accel_radps2 * dt)
+                if self._n <= LOOP_MAX_WHEELS else None)
+        if jump is None:
+            jump = fresh & bank.initialised & (
+                np.abs(nu) > s.wheel_gate_sigma * np.sqrt(s_nu) + s.max_wheel_accel_radps2 * dt)
         self._update_yaw(yaw_meas, dt)
         radius = self._radius.radius_m
         factor = self._geom.factor(self._yaw, v_pred)
@@ -196,7 +208,7 @@ class WheelStateEstimator:
             var = s.force_balance_noise_mps2 ** 2 + float(force_var.sum()) / (m * m)
             rows.append(ScalarMeasurement((0.0, 1.0, 1.0, 0.0, 0.0), z, var))
         if self._n <= LOOP_MAX_WHEELS:
-            v_eq, v_eq_var = _equivalent_speed_loop(v_wheel_raw, r_eff, slip_m, slip_m_var,
+            v_eq, v_eq_var = equivalent_speed_loop(v_wheel_raw, r_eff, slip_m, slip_m_var,
                                                     self._radius.var,
                                                     s.wheel_speed_noise_radps)
         else:
@@ -273,7 +285,7 @@ class WheelStateEstimator:
         a = float(self._speed.x[IDX_ACCEL])
         a_var = float(self._speed.p[IDX_ACCEL, IDX_ACCEL])
         if self._n <= LOOP_MAX_WHEELS and all_true(known):
-            got = _forces_loop(torque, radius, inertia, bank.omega_dot, bank.p22, a, a_var,
+            got = forces_loop(torque, radius, inertia, bank.omega_dot, bank.p22, a, a_var,
                                s.torque_noise_nm)
             if got is not None:
                 return got
@@ -324,6 +336,12 @@ class WheelStateEstimator:
             return None
         s = self._s
         p_vv = self._speed.speed_var
+        if self._n <= LOOP_MAX_WHEELS:
+            fused = fuse_loop(cand, v_eq, v_var, self._speed.speed_mps, p_vv,
+                               s.wheel_gate_sigma ** 2)
+            if fused is not None:
+                self._all_rejected = 0
+                return ScalarMeasurement((1.0, 0.0, 0.0, 0.0, -v_pred), fused[0], fused[1])
         nu = v_eq - self._speed.speed_mps
         ok = cand & (nu * nu <= s.wheel_gate_sigma ** 2 * (p_vv + v_var))
         if not np.count_nonzero(ok):
@@ -396,7 +414,7 @@ class WheelStateEstimator:
         # δs = −(δV − V δε)/(ω r̂): the speed and the common radius errors partly cancel.
         common = float(p[0, 0]) - 2.0 * v * float(p[0, 4]) + v * v * float(p[4, 4])
         if self._n <= LOOP_MAX_WHEELS:
-            slip, slip_var = _slip_loop(v, bank.omega, radius, factor, bank.p11,
+            slip, slip_var = slip_loop(v, bank.omega, radius, factor, bank.p11,
                                         self._radius.var, common, s.slip_speed_floor_mps)
         else:
             vw = bank.omega * radius / factor
@@ -437,58 +455,3 @@ class WheelStateEstimator:
             return prior_estimate(self._v, self._terrain, tuple(warnings))
         return replace(self._last, warnings=tuple(warnings) + self._last.warnings)
 
-
-#: Up to this many wheels the per-wheel chains run on Python floats: one numpy call on a
-#: short array costs about as much as 30 float operations.
-LOOP_MAX_WHEELS = 16
-
-
-def _slip_loop(v: float, omega: FloatArray, radius: FloatArray, factor: FloatArray,
-               p11: FloatArray, radius_var: FloatArray, common: float,
-               floor_mps: float) -> tuple[FloatArray, FloatArray]:
-    """Slip (:func:`slip_ratio`) and its variance per wheel on Python floats: the same
-    formulas in the same order as the vectorised lines in ``_finish``."""
-    slip: list[float] = []
-    var: list[float] = []
-    for o, r, c, q11, rv in zip(omega.tolist(), radius.tolist(), factor.tolist(),
-                                p11.tolist(), radius_var.tolist(), strict=True):
-        vw = o * r / c
-        den = max(abs(vw), floor_mps)  # NaN stays NaN, as in np.maximum
-        slip.append(min(max((vw - v) / den, -1.0), 1.0))
-        var.append((common + vw * vw * (q11 / max(o * o, 1e-6) + rv)) / (den * den))
-    return np.array(slip, dtype=float), np.array(var, dtype=float)
-
-
-def _forces_loop(torque: FloatArray, radius: FloatArray, inertia: FloatArray,
-                 omega_dot: FloatArray, p22: FloatArray, a: float, a_var: float,
-                 torque_noise_nm: float) -> tuple[FloatArray, FloatArray] | None:
-    """``_forces`` for the usual cycle (every torque known, no wheel on its own ω̇) on
-    Python floats; None when a wheel leaves the rolling line (the vector path handles it)."""
-    f: list[float] = []
-    var: list[float] = []
-    for tq, r, j, wd, q22 in zip(torque.tolist(), radius.tolist(), inertia.tolist(),
-                                 omega_dot.tolist(), p22.tolist(), strict=True):
-        rolling = a / r
-        if not q22 >= 0.0 or abs(wd - rolling) > 3.0 * math.sqrt(q22) + 2.0:
-            return None  # (a NaN variance goes to the vector path too)
-        f.append((tq - j * rolling) / r)
-        tn = torque_noise_nm / r
-        jr = j / r
-        var.append(tn * tn + jr * jr * (a_var / (r * r)))  # x * x: numpy's ** 2
-    return np.array(f, dtype=float), np.array(var, dtype=float)
-
-
-def _equivalent_speed_loop(v_wheel: FloatArray, r_eff: FloatArray, slip_m: FloatArray,
-                           slip_m_var: FloatArray, radius_var: FloatArray,
-                           noise_radps: float) -> tuple[FloatArray, FloatArray]:
-    """Each wheel's vehicle-speed equivalent ``ω r (1 − s_model)`` and its variance, m/s
-    and m²/s², on Python floats (NaN where the wheel has no sample, as in the vector form)."""
-    v_eq: list[float] = []
-    var: list[float] = []
-    for vw, re, sm, smv, rv in zip(v_wheel.tolist(), r_eff.tolist(), slip_m.tolist(),
-                                   slip_m_var.tolist(), radius_var.tolist(), strict=True):
-        one_minus = 1.0 - sm
-        v_eq.append(vw * one_minus)
-        e = re * noise_radps * one_minus
-        var.append(vw * vw * (smv + rv) + e * e)
-    return np.array(v_eq, dtype=float), np.array(var, dtype=float)
