@@ -148,8 +148,7 @@ def test_stale_demand_ramps_to_zero(ros: RosHarness) -> None:
 
 def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     suite, probe = start(ros)
-    client = probe.node.create_client(SetBool, topics.EMERGENCY_STOP)
-    assert client.wait_for_service(timeout_sec=5.0)
+    client = _client(probe, SetBool, topics.EMERGENCY_STOP)
     feed(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
     fut = client.call_async(SetBool.Request(data=True))
@@ -171,17 +170,26 @@ def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     assert suite.manager.pipeline is not None and not suite.manager.pipeline.gate.emergency_stop
 
 
+def _client(probe: Probe, srv_type: Any, name: str) -> Any:
+    """One client per probe and service: a fresh client must be matched by DDS discovery
+    again, which on a busy 2-core machine has taken more than 5 s."""
+    clients: dict[str, Any] = probe.__dict__.setdefault("_service_clients", {})
+    if name not in clients:
+        clients[name] = probe.node.create_client(srv_type, name)
+    client = clients[name]
+    assert client.wait_for_service(timeout_sec=20.0), f"service {name} not available"
+    return client
+
+
 def _lifecycle(probe: Probe, node: str, transition: int) -> bool:
-    client = probe.node.create_client(ChangeState, f"{node}/change_state")
-    assert client.wait_for_service(timeout_sec=5.0)
+    client = _client(probe, ChangeState, f"{node}/change_state")
     fut = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
     assert wait_for(fut.done, 5.0)
     return bool(fut.result().success)
 
 
 def _state(probe: Probe, node: str) -> str:
-    client = probe.node.create_client(GetState, f"{node}/get_state")
-    assert client.wait_for_service(timeout_sec=5.0)
+    client = _client(probe, GetState, f"{node}/get_state")
     fut = client.call_async(GetState.Request())
     assert wait_for(fut.done, 5.0)
     return str(fut.result().current_state.label)
