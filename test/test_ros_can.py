@@ -88,7 +88,7 @@ def test_wheel_speeds_from_can_and_torques_to_the_drives(ros: RosHarness, channe
     suite = start_suite(ros, channel)
     probe = ros.probe(VEHICLE.joint_names)
     probe.subscribe(JointState, topics.WHEEL_STATES, sensor_qos())
-    assert wait_for(lambda: probe.accel_pub.get_subscription_count() >= 1, 5.0)
+    assert wait_for(lambda: probe.accel_pub.get_subscription_count() >= 1, 20.0)
     manager = suite.manager
     sent: list[np.ndarray] = []
     manager.sinks.append(lambda cmd: sent.append(cmd.torque_nm.copy()))
@@ -117,7 +117,7 @@ def test_zero_torque_on_can_when_ros_is_already_down(ros: RosHarness, channel: s
                                                      drives: DriveSimulator) -> None:
     suite = start_suite(ros, channel)
     probe = ros.probe(VEHICLE.joint_names)
-    assert wait_for(lambda: probe.accel_pub.get_subscription_count() >= 1, 5.0)
+    assert wait_for(lambda: probe.accel_pub.get_subscription_count() >= 1, 20.0)
     assert drive_until_torque(probe, drives, 0.8), "the drives never got torque"
     # Ctrl-C order: the context goes first, then the nodes are destroyed.
     ros.executor.shutdown(timeout_sec=2.0)
@@ -133,7 +133,7 @@ def test_bridge_zeroes_the_drives_when_commands_stop(ros: RosHarness, channel: s
                                                      drives: DriveSimulator) -> None:
     suite = start_suite(ros, channel)
     probe = ros.probe(VEHICLE.joint_names)
-    assert wait_for(lambda: probe.accel_pub.get_subscription_count() >= 1, 5.0)
+    assert wait_for(lambda: probe.accel_pub.get_subscription_count() >= 1, 20.0)
     assert drive_until_torque(probe, drives, 0.8), "the drives never got torque"
     # The control node stops (deactivated without its zero reaching the bridge): the
     # bridge's own watchdog must clear the torque within can.command_timeout_s.

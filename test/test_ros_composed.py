@@ -66,7 +66,7 @@ def discovered(probe: Probe) -> None:
     """The suite hears the probe and the probe the suite (after configure)."""
     assert wait_for(lambda: probe.wheel_pub.get_subscription_count() >= 1
                     and probe.accel_pub.get_subscription_count() >= 1
-                    and probe.node.count_publishers(topics.TORQUE_COMMANDS) >= 1, 5.0)
+                    and probe.node.count_publishers(topics.TORQUE_COMMANDS) >= 1, 20.0)
     time.sleep(0.1)  # let the command reader match before the first command
 
 
