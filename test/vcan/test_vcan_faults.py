@@ -84,8 +84,20 @@ def test_transmit_queue_full_is_counted_and_survived(net_admin: None, restore: s
         time.sleep(0.2)
         assert _wait(lambda: bus.send(codec.encode_command(np.full(8, 999.0))).ok)
         assert not bus.pending and bus.status().level == 0
-        got = rx.receive(timeout_s=5.0, min_frames=3) + rx.receive(timeout_s=1.0)
-        last = {m.arbitration_id: _torque_a(codec, m) for m in got}
+        # The backlog the token bucket held drains first; in the emulated guest that can take
+        # seconds, so read until every ID's newest frame has come (bounded), then drain a
+        # little more so a late stale frame would still be caught.
+        newest = dict.fromkeys(codec.command_ids, 999.0)
+        got: list[can.Message] = []
+        last: dict[int, float] = {}
+        deadline = time.monotonic() + 20.0
+        while last != newest and time.monotonic() < deadline:
+            batch = rx.receive(timeout_s=0.5, min_frames=1)
+            got += batch
+            last.update({m.arbitration_id: _torque_a(codec, m) for m in batch})
+        tail = rx.receive(timeout_s=0.5)
+        got += tail
+        last.update({m.arbitration_id: _torque_a(codec, m) for m in tail})
         # the last frame through on every ID is the newest command (the receiver's E2E check
         # may reject the first of them: the counter jumped over the dropped frames)
         assert last == dict.fromkeys(codec.command_ids, 999.0)
