@@ -26,57 +26,25 @@ import threading
 import time
 import weakref
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import ClassVar
 
 import can
 
 from ..errors import CanError, ConfigError
 from .can_config import BusFactory, CanBusConfig, open_python_can_bus
-from .can_status import BusState, CanBusStatus, ErrorFrameInfo, parse_error_frame
+from .can_status import (
+    LINK_DOWN_ERRNOS,
+    BusCounters,
+    BusState,
+    CanBusStatus,
+    ErrorFrameInfo,
+    TxReport,
+    link_info,
+    parse_error_frame,
+)
 
 __all__ = ["BusState", "CanBus", "CanBusConfig", "CanBusStatus", "TxReport",
            "open_python_can_bus"]
-
-_DOWN_ERRNOS = {errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.ENETUNREACH, errno.EBADF}
-
-
-@dataclass(frozen=True)
-class TxReport:
-    """What one :meth:`CanBus.send` did."""
-
-    sent: int = 0
-    failed: int = 0
-    retries: int = 0
-    #: pending frames from an earlier cycle replaced by a newer frame with the same ID
-    superseded: int = 0
-    errors: tuple[str, ...] = ()
-
-    @property
-    def ok(self) -> bool:
-        return self.failed == 0
-
-
-@dataclass
-class _Counters:
-    tx_frames: int = 0
-    tx_failures: int = 0
-    tx_retries: int = 0
-    tx_buffer_full: int = 0
-    tx_superseded: int = 0
-    rx_frames: int = 0
-    rx_overflow: int = 0
-    rx_errors: int = 0
-    error_frames: int = 0
-    bus_off_events: int = 0
-    reopen_count: int = 0
-    reopen_failures: int = 0
-    recoveries: int = 0
-    foreign_tx_frames: int = 0
-    foreign_ids: set[int] = field(default_factory=set)
-    last_error: str = ""
-
 
 class _Listener(can.Listener):
     def __init__(self, owner: CanBus) -> None:
@@ -109,7 +77,7 @@ class CanBus:
         self.tx_ids = frozenset(int(i) for i in tx_ids)
         self._factory = bus_factory or open_python_can_bus
         self._lock = threading.RLock()
-        self._c = _Counters()
+        self._c = BusCounters()
         self._state = BusState.CLOSED
         self._rxq: queue.Queue[can.Message] = queue.Queue(maxsize=config.rx_queue_size)
         self._pending: dict[int, can.Message] = {}
@@ -143,7 +111,7 @@ class CanBus:
     # ------------------------------------------------------------------ open / close
     def _open_bus(self) -> tuple[can.BusABC, can.Notifier]:
         if self.config.interface == "socketcan":
-            link = _link_info(self.config.channel)
+            link = link_info(self.config.channel)
             self._ifindex = None if link is None else link[0]
         bus = self._factory(self.config)
         try:
@@ -245,7 +213,7 @@ class CanBus:
             code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
             text = str(exc)
             full = code == errno.ENOBUFS or "buffer full" in text.lower()
-            down = code in _DOWN_ERRNOS or "network is down" in text.lower()
+            down = code in LINK_DOWN_ERRNOS or "network is down" in text.lower()
             self._c.last_error = f"send 0x{msg.arbitration_id:X}: {text}"
             if full:
                 self._c.tx_buffer_full += 1
@@ -403,7 +371,7 @@ class CanBus:
         socket still works (a reopen would only drop the frames queued meanwhile); a link
         still down means wait; a missing or re-created interface needs a new socket."""
         if self.config.interface == "socketcan":
-            link = _link_info(self.config.channel)
+            link = link_info(self.config.channel)
             if link is not None and link[0] == self._ifindex:
                 with self._lock:
                     if link[1]:
@@ -442,13 +410,3 @@ class CanBus:
         while not self._stop.wait(self.config.supervisor_period_s):
             self.service()
 
-
-def _link_info(channel: str) -> tuple[int, bool] | None:
-    """(ifindex, administratively up) of a network interface, None when it does not exist."""
-    base = Path("/sys/class/net") / channel
-    try:
-        ifindex = int((base / "ifindex").read_text())
-        flags = int((base / "flags").read_text(), 16)
-    except (OSError, ValueError):
-        return None
-    return ifindex, bool(flags & 0x1)

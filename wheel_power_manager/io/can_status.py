@@ -1,10 +1,13 @@
-"""Bus state and its report (what the ROS layer puts on /diagnostics), and the decoding of
-SocketCAN error frames (linux/can/error.h) into that state."""
+"""Bus state and its report (what the ROS layer puts on /diagnostics), the decoding of
+SocketCAN error frames (linux/can/error.h) into that state, the counters and send report a
+CanBus keeps, and the link state read from sysfs."""
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+import errno
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 
@@ -154,3 +157,56 @@ class CanBusStatus:
         out.append(("foreign_tx_ids", " ".join(f"0x{i:03X}" for i in self.foreign_tx_ids)))
         out.append(("last_error", self.last_error))
         return tuple(out)
+
+
+#: errno values of a send that mean the interface is down or gone (not a full queue)
+LINK_DOWN_ERRNOS = {errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.ENETUNREACH, errno.EBADF}
+
+
+@dataclass(frozen=True)
+class TxReport:
+    """What one :meth:`CanBus.send` did."""
+
+    sent: int = 0
+    failed: int = 0
+    retries: int = 0
+    #: pending frames from an earlier cycle replaced by a newer frame with the same ID
+    superseded: int = 0
+    errors: tuple[str, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.failed == 0
+
+
+@dataclass
+class BusCounters:
+    """What a CanBus has counted since it was made (copied into CanBusStatus)."""
+
+    tx_frames: int = 0
+    tx_failures: int = 0
+    tx_retries: int = 0
+    tx_buffer_full: int = 0
+    tx_superseded: int = 0
+    rx_frames: int = 0
+    rx_overflow: int = 0
+    rx_errors: int = 0
+    error_frames: int = 0
+    bus_off_events: int = 0
+    reopen_count: int = 0
+    reopen_failures: int = 0
+    recoveries: int = 0
+    foreign_tx_frames: int = 0
+    foreign_ids: set[int] = field(default_factory=set)
+    last_error: str = ""
+
+
+def link_info(channel: str) -> tuple[int, bool] | None:
+    """(ifindex, administratively up) of a network interface, None when it does not exist."""
+    base = Path("/sys/class/net") / channel
+    try:
+        ifindex = int((base / "ifindex").read_text())
+        flags = int((base / "flags").read_text(), 16)
+    except (OSError, ValueError):
+        return None
+    return ifindex, bool(flags & 0x1)
