@@ -150,6 +150,13 @@ write_job() {
         echo 'ip -details link show vcan0'
         echo '[ -x "$PY" ] || fail "no python at $PY in the guest"'
         echo 'cd "$REPO" || fail "no checkout at $REPO in the guest"'
+        # numba's on-disk kernel cache lives in each __pycache__, read-only over 9p here: a
+        # writable copy bound over each one lets the guest load the kernels the host compiled
+        # (compiling them under TCG would take minutes)
+        echo 'n=0; for d in $(find "$REPO/wheel_power_manager" -type d -name __pycache__); do'
+        echo '  n=$((n + 1)); mkdir -p "/run/wpm-pyc/$n" && cp -a "$d/." "/run/wpm-pyc/$n/" \'
+        echo '    && mount --bind "/run/wpm-pyc/$n" "$d" || fail "cannot make $d writable"'
+        echo 'done'
         if [ "${WPM_VCAN_DEBUG:-0}" = 1 ]; then  # a process listing every 20 s
             echo '(while sleep 20; do echo "wpm-vcan: t=$(cut -d" " -f1 /proc/uptime) load $(cat /proc/loadavg)";'
             echo '  ps -eo pid,stat,etime,time,wchan:24,args | grep -v " \[" | cut -c1-150; done) &'
@@ -171,6 +178,9 @@ write_job() {
 [ -x "$PY" ] || die 90 "no Python at $PY (create <checkout>/.venv or set WPM_VCAN_PYTHON)"
 "$PY" -c 'import can, cantools, pytest' 2>/dev/null \
     || die 90 "$PY lacks python-can/cantools/pytest"
+# compile (or load) the numba kernels here, at native speed, so the guest finds them cached
+(cd "$REPO" && PYTHONPATH="$REPO" "$PY" -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim') \
+    || die 90 "importing wheel_power_manager failed on the host"
 ensure_packages
 command -v busybox >/dev/null 2>&1 || die 90 "busybox not found after installing"
 ABI=$(kernel_abi)
