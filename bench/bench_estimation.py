@@ -1,4 +1,4 @@
-"""Cost of one WheelStateEstimator.step for 4, 8 and 16 wheels (min / p50 / p99 / max, µs).
+"""Cost of one WheelStateEstimator.step for 4, 8 and 16 wheels (wall and CPU µs).
 
 Run: ``.venv/bin/python bench/bench_estimation.py [--steps N | --quick]``.  Frames are synthetic
 (steady acceleration, small slip, noisy sensors, ground speed at 10 Hz, known torques), so
@@ -62,16 +62,21 @@ def frames(vehicle: VehicleParams, steps: int, rate_hz: float = 100.0
     return out
 
 
-def bench(vehicle: VehicleParams, steps: int) -> np.ndarray:
+def bench(vehicle: VehicleParams, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wall and CPU time of each step after the first tenth (caches, initialisation), µs.
+    CPU time (``time.process_time``) is what to compare on a shared machine."""
     ter = uniform_terrain(load_surfaces()["dry_asphalt"], vehicle.n_wheels)
     est = WheelStateEstimator(vehicle, ter)
     fs = frames(vehicle, steps)
-    times = np.empty(steps)
+    wall = np.empty(steps)
+    cpu = np.empty(steps)
     for i, f in enumerate(fs):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         est.step(f)
-        times[i] = time.perf_counter() - t0
-    return times[steps // 10:] * 1e6  # the first cycles warm caches and initialise
+        cpu[i] = time.process_time() - c0
+        wall[i] = time.perf_counter() - t0
+    return wall[steps // 10:] * 1e6, cpu[steps // 10:] * 1e6
 
 
 def reference_kf_us(steps: int) -> float:
@@ -106,11 +111,14 @@ def main() -> int:
     print(f"estimator step cost, {platform.processor() or platform.machine()}, "
           f"python {platform.python_version()} (shared machine: noisy)")
     print(f"reference: bare filterpy KF predict+update p50 {reference_kf_us(args.steps):.1f} µs")
-    print(f"{'wheels':>6} {'min µs':>8} {'p50 µs':>8} {'p99 µs':>8} {'max µs':>8}")
+    print(f"{'':6} {'wall µs':^35} {'CPU µs':^26}")
+    print(f"{'wheels':>6} {'min':>8} {'p50':>8} {'p99':>8} {'max':>8} "
+          f"{'p50':>8} {'p99':>8} {'mean':>8}")
     for veh in (load_vehicle("hmmwv_4x4"), load_vehicle("man_10t_8x8"), sixteen_wheeler()):
-        t = bench(veh, args.steps)
+        t, c = bench(veh, args.steps)
         print(f"{veh.n_wheels:>6} {t.min():8.1f} {np.percentile(t, 50):8.1f} "
-              f"{np.percentile(t, 99):8.1f} {t.max():8.1f}")
+              f"{np.percentile(t, 99):8.1f} {t.max():8.1f} {np.percentile(c, 50):8.1f} "
+              f"{np.percentile(c, 99):8.1f} {c.mean():8.1f}")
     return 0
 
 

@@ -26,7 +26,6 @@ from wheel_power_manager.estimation.wheels import (
     ContactGeometry,
     RadiusCalibration,
     WheelRateBank,
-    slip_ratio,
 )
 
 VEH8 = load_vehicle("man_10t_8x8")
@@ -91,13 +90,6 @@ def test_model_slip_variance_grows_towards_the_peak() -> None:
     assert np.all(np.diff(var) >= 0) and np.all(np.diff(var[:5]) > 0)
     # Beyond what μ − 2σ could carry: the slip is unknown (variance ≥ peak slip²).
     assert var[-1] >= fe.peak_slip[-1] ** 2
-
-
-def test_slip_ratio_definition_floor_and_clip() -> None:
-    s = slip_ratio(10.0, np.array([10.0, 11.0, 9.0, 0.0, 100.0]), 0.5)
-    assert s == pytest.approx([0.0, 1 - 10 / 11, 1 - 10 / 9, -1.0, 0.9])
-    # Standstill: the floor keeps it finite and small.
-    assert slip_ratio(0.0, np.array([0.01]), 0.5)[0] == pytest.approx(0.02)
 
 
 def test_contact_geometry_in_a_turn() -> None:

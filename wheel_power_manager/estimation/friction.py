@@ -2,30 +2,135 @@
 
 The Magic Formula is linear in μ at a given slip: ``F_x = μ R_z g(s)``, with
 ``g(s) = sin(C atan(B s − E (B s − atan B s)))``.  So each wheel's μ is a scalar Kalman filter
-with the time-varying row ``H = R_z g(s)`` (vectorised over the wheels).  It is updated only
-when the wheel is *excited* — ``|s|`` at least a fraction of the peak slip, where the force no
-longer just scales with the slip stiffness — and the torque is known; otherwise μ is held and
-its variance fades back towards the prior.  Near zero slip F/s is the slip stiffness B C μ R_z,
-so μ would rest on the assumed B alone: that is why small slips are not used.
+with the time-varying row ``H = R_z g(s)``.  It is updated only when the wheel is *excited* —
+``|s|`` at least a fraction of the peak slip, where the force no longer just scales with the
+slip stiffness — and the torque is known; otherwise μ is held and its variance fades back
+towards the prior.  Near zero slip F/s is the slip stiffness B C μ R_z, so μ would rest on
+the assumed B alone: that is why small slips are not used.
+
+The per-wheel work runs in compiled kernels on the rows of :attr:`FrictionEstimator.m`
+(see :mod:`.wheels` for why one matrix); the estimator's cycle kernels call the same ones.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..core import tire
+from ..core.jit import kernel
 from ..core.terrain import TerrainSpec
 from ..core.vehicle import BoolArray, FloatArray
+from .kmath import fclip, fmax, fmin
 from .settings import EstimatorSettings
+from .wheels import Mat
 
 _MAX_RATIO = 1.0 - 1e-6
 _NEWTON_STEPS = 3
 
+# FrictionEstimator.m rows: state, then the per-wheel constants
+MU, MU_VAR, MU_LOW, WARM, WARM_LOW, EXCITED, TB, TC, TE, PRIOR, PRIOR_VAR, PEAK, EXCITE = \
+    range(13)
 
-def _shape(slip: FloatArray, b: FloatArray, c: FloatArray, e: FloatArray) -> FloatArray:
-    """g(s) = F_x / (μ R_z)."""
-    x = b * slip
-    return np.asarray(np.sin(c * np.arctan(x - e * (x - np.arctan(x)))), dtype=float)
+
+@kernel("void(float64[:,:], float64, float64, float64)")
+def friction_predict(m: Mat, dt: float, psd: float, mu_min: float) -> None:
+    """μ held, its variance fades towards the prior; μ − 2σ follows."""
+    for i in range(m.shape[1]):
+        m[MU_VAR, i] = fmin(m[MU_VAR, i] + psd * dt, m[PRIOR_VAR, i])
+        m[MU_LOW, i] = fmax(m[MU, i] - 2.0 * math.sqrt(m[MU_VAR, i]), mu_min)
+
+
+@kernel("float64(float64, float64, float64, float64)")
+def _invert(target: float, warm: float, e: float, one_e: float) -> float:
+    """Root x ≥ target of ``(1 − E) x + E atan x = target`` by clamped Newton from ``warm``."""
+    x = fmax(warm, target)
+    for _ in range(_NEWTON_STEPS):
+        x = fmax(x - (one_e * x + e * math.atan(x) - target) / (one_e + e / (1.0 + x * x)),
+                 target)
+    return x
+
+
+@kernel("void(float64[:,:], float64[:], float64[:], float64[:], float64, float64, "
+        "float64[:], float64[:])")
+def model_slip_kernel(m: Mat, force: Mat, load: Mat, force_var: Mat, rel_std: float,
+                      abs_std: float, slip_out: Mat, var_out: Mat) -> None:
+    """:meth:`FrictionEstimator.model_slip` into ``slip_out``/``var_out``."""
+    for i in range(m.shape[1]):
+        b = m[TB, i]
+        c = m[TC, i]
+        e = m[TE, i]
+        one_e = 1.0 - e
+        fa = abs(force[i])
+        cap = m[MU, i] * load[i]
+        cap_low = m[MU_LOW, i] * load[i]
+        ratio = fmin(fa / fmax(cap, 1.0), _MAX_RATIO)
+        ratio_low = fmin(fa / fmax(cap_low, 1.0), _MAX_RATIO)
+        ang = math.asin(ratio) / c
+        x = _invert(math.tan(ang), m[WARM, i], e, one_e)
+        x_low = _invert(math.tan(math.asin(ratio_low) / c), m[WARM_LOW, i], e, one_e)
+        m[WARM, i] = x
+        m[WARM_LOW, i] = x_low
+        slip_abs = x / b
+        # dF/ds at the root: D C cos(C atan φ)/(1 + φ²) · dφ/dx · B, with C atan φ = asin(ratio)
+        ca = math.cos(ang)
+        slope = (cap * math.sqrt(1.0 - ratio * ratio) * c * (ca * ca)
+                 * (1.0 - e + e / (1.0 + x * x)) * b)
+        slope = fmax(slope, 1e-3 * fmax(cap, 1.0))
+        dmu = 0.5 * (x_low / b - slip_abs)
+        rs = rel_std * slip_abs
+        var = (force_var[i] / (slope * slope) + dmu * dmu + rs * rs + abs_std * abs_std)
+        if fa >= _MAX_RATIO * cap_low:
+            var = fmax(var, m[PEAK, i] * m[PEAK, i])
+        slip_out[i] = math.copysign(slip_abs, force[i])
+        var_out[i] = var
+
+
+@kernel("void(float64[:,:], float64[:], float64[:], float64[:], float64[:], float64[:], "
+        "float64[:], float64[:], float64, float64)")
+def friction_update(m: Mat, slip: Mat, slip_var: Mat, force: Mat, force_var: Mat,
+                    load: Mat, load_var: Mat, usable: Mat, mu_min: float,
+                    mu_max: float) -> None:
+    """:meth:`FrictionEstimator.update`."""
+    for i in range(m.shape[1]):
+        s = slip[i]
+        if usable[i] == 0.0 or not abs(s) >= m[EXCITE, i]:
+            continue
+        # The measurement must be on the same side as the force: a wheel pushed forwards
+        # with negative slip is a model mismatch, not information about μ.
+        if np.sign(s) != np.sign(force[i]):
+            continue
+        b = m[TB, i]
+        c = m[TC, i]
+        e = m[TE, i]
+        x = b * s
+        phi = x - e * (x - math.atan(x))
+        g = math.sin(c * math.atan(phi))
+        h = load[i] * g
+        if not abs(h) > 1e-6:
+            continue
+        dg = (math.cos(c * math.atan(phi)) * c / (1.0 + phi * phi)
+              * (1.0 - e + e / (1.0 + x * x)) * b)
+        mu = m[MU, i]
+        a1 = mu * load[i] * dg
+        a2 = mu * g
+        r = force_var[i] + a1 * a1 * slip_var[i] + a2 * a2 * load_var[i]
+        pv = m[MU_VAR, i]
+        k = pv * h / (h * h * pv + r)
+        m[MU, i] = fclip(mu + k * (force[i] - h * mu), mu_min, mu_max)
+        m[MU_VAR, i] = fmax((1.0 - k * h) * pv, 1e-8)
+        m[EXCITED, i] = 1.0
+        m[MU_LOW, i] = fmax(m[MU, i] - 2.0 * math.sqrt(m[MU_VAR, i]), mu_min)
+
+
+@kernel("void(float64[:,:], float64[:], float64[:], boolean, float64[:])")
+def utilisation_kernel(m: Mat, force: Mat, load: Mat, pessimistic: bool, out: Mat) -> None:
+    """:meth:`FrictionEstimator.utilisation` into ``out``."""
+    row = MU_LOW if pessimistic else MU
+    for i in range(m.shape[1]):
+        cap = m[row, i] * load[i]
+        out[i] = fmin(abs(force[i]) / cap, 10.0) if cap > 1.0 else 0.0
 
 
 class FrictionEstimator:
@@ -33,39 +138,36 @@ class FrictionEstimator:
 
     def __init__(self, terrain: TerrainSpec, settings: EstimatorSettings) -> None:
         self._s = settings
-        self.b = terrain.tire_b
-        self.c = terrain.tire_c
-        self.e = terrain.tire_e
-        self.prior = np.clip(terrain.friction, settings.friction_min, settings.friction_max)
-        self.prior_var = (settings.friction_prior_rel_std * self.prior) ** 2
-        self.mu = self.prior.copy()
-        self.var = self.prior_var.copy()
-        self.peak_slip = np.asarray(tire.peak_slip(self.b, self.c, self.e), dtype=float)
-        self._excite_slip = settings.friction_excite_slip_fraction * self.peak_slip
-        self.excited = np.zeros(self.mu.shape[0], dtype=bool)
-        n = self.mu.shape[0]
-        self._n = n
-        self._x_warm = np.zeros(2 * n)
-        self._b2 = np.concatenate((self.b, self.b))
-        self._c2 = np.concatenate((self.c, self.c))
-        self._e2 = np.concatenate((self.e, self.e))
-        self._one_e2 = 1.0 - self._e2
-        self._update_low()
+        n = len(terrain.surfaces)
+        self.m = np.zeros((13, n))
+        self.m[TB] = terrain.tire_b
+        self.m[TC] = terrain.tire_c
+        self.m[TE] = terrain.tire_e
+        prior = np.clip(terrain.friction, settings.friction_min, settings.friction_max)
+        self.m[PRIOR] = prior
+        self.m[PRIOR_VAR] = (settings.friction_prior_rel_std * prior) ** 2
+        self.m[PEAK] = tire.peak_slip(self.m[TB], self.m[TC], self.m[TE])
+        self.m[EXCITE] = settings.friction_excite_slip_fraction * self.m[PEAK]
+        self.b, self.c, self.e = self.m[TB], self.m[TC], self.m[TE]
+        self.prior, self.prior_var = self.m[PRIOR], self.m[PRIOR_VAR]
+        self.peak_slip = self.m[PEAK]
+        self.mu, self.var, self.mu_low = self.m[MU], self.m[MU_VAR], self.m[MU_LOW]
+        self.reset()
+
+    @property
+    def excited(self) -> BoolArray:
+        return np.asarray(self.m[EXCITED] != 0.0)
 
     def reset(self) -> None:
-        self.mu = self.prior.copy()
-        self.var = self.prior_var.copy()
-        self.excited[:] = False
-        self._x_warm[:] = 0.0
-        self._update_low()
-
-    def _update_low(self) -> None:
-        """μ − 2σ: the surface the pessimistic checks assume."""
-        self.mu_low = np.maximum(self.mu - 2.0 * np.sqrt(self.var), self._s.friction_min)
+        self.m[MU] = self.m[PRIOR]
+        self.m[MU_VAR] = self.m[PRIOR_VAR]
+        self.m[EXCITED] = 0.0
+        self.m[WARM] = 0.0
+        self.m[WARM_LOW] = 0.0
+        friction_predict(self.m, 0.0, 0.0, self._s.friction_min)  # μ − 2σ
 
     def predict(self, dt_s: float) -> None:
-        self.var = np.minimum(self.var + self._s.friction_psd * dt_s, self.prior_var)
-        self._update_low()
+        friction_predict(self.m, dt_s, self._s.friction_psd, self._s.friction_min)
 
     def model_slip(self, force_n: FloatArray, normal_load_n: FloatArray,
                    force_var: FloatArray, rel_std: float) -> tuple[FloatArray, FloatArray]:
@@ -77,80 +179,28 @@ class FrictionEstimator:
         slippery.  If that surface could not carry the force at all, the wheel may be past
         its peak: its slip is unknown, and its speed stops counting.
 
-        The inversion is ``core.tire.slip_from_force`` on the stable branch, done for both
-        μ at once (2n lanes) and warm-started from the previous cycle with a fixed number of
-        Newton steps: the core's cold start costs several times more (the test checks they
-        agree).  φ(x) ≤ x, so the root is ≥ target and Newton clamped there rises
-        monotonically.
+        The inversion is ``core.tire.slip_from_force`` on the stable branch, for both μ,
+        warm-started from the previous cycle with a fixed number of Newton steps: the core's
+        cold start costs several times more (the test checks they agree).  φ(x) ≤ x, so the
+        root is ≥ target and Newton clamped there rises monotonically.
         """
-        n = self._n
-        fa = np.abs(force_n)
-        cap2 = np.concatenate((self.mu, self.mu_low)) * np.concatenate(
-            (normal_load_n, normal_load_n))
-        fa2 = np.concatenate((fa, fa))
-        ratio = np.minimum(fa2 / np.maximum(cap2, 1.0), _MAX_RATIO)
-        ang = np.arcsin(ratio) / self._c2
-        target = np.tan(ang)
-        e, one_e = self._e2, self._one_e2
-        x = np.maximum(self._x_warm, target)
-        for _ in range(_NEWTON_STEPS):
-            x = np.maximum(x - (one_e * x + e * np.arctan(x) - target)
-                           / (one_e + e / (1.0 + x * x)), target)
-        self._x_warm = x
-        slip2 = x / self._b2
-        slip_abs = slip2[:n]
-        cap = cap2[:n]
-        # dF/ds at the root: D C cos(C atan φ) / (1 + φ²) · dφ/dx · B, with C atan φ = asin(ratio).
-        xs = x[:n]
-        slope = (cap * np.sqrt(1.0 - ratio[:n] ** 2) * self.c * np.cos(ang[:n]) ** 2
-                 * (1.0 - self.e + self.e / (1.0 + xs * xs)) * self.b)
-        slope = np.maximum(slope, 1e-3 * np.maximum(cap, 1.0))
-        dmu = 0.5 * (slip2[n:] - slip_abs)
-        var = (force_var / (slope * slope) + dmu * dmu + (rel_std * slip_abs) ** 2
-               + self._s.slip_model_abs_std ** 2)
-        beyond = fa >= _MAX_RATIO * cap2[n:]
-        if np.count_nonzero(beyond):
-            var = np.where(beyond, np.maximum(var, self.peak_slip ** 2), var)
-        return np.copysign(slip_abs, force_n), np.asarray(var, dtype=float)
+        slip = np.empty(self.m.shape[1])
+        var = np.empty(self.m.shape[1])
+        model_slip_kernel(self.m, force_n, normal_load_n, force_var, rel_std,
+                          self._s.slip_model_abs_std, slip, var)
+        return slip, var
 
     def update(self, slip: FloatArray, slip_var: FloatArray, force_n: FloatArray,
                force_var: FloatArray, normal_load_n: FloatArray,
                normal_load_var: FloatArray, usable: BoolArray) -> None:
         """Fuse ``F_x = μ R_z g(s)`` for usable, excited wheels."""
-        s = self._s
-        excite = usable & (np.abs(slip) >= self._excite_slip)
-        if not np.count_nonzero(excite):
-            return
-        # The measurement must be on the same side as the force: a wheel pushed forwards
-        # with negative slip is a model mismatch, not information about μ.
-        excite &= np.sign(slip) == np.sign(force_n)
-        g = _shape(slip, self.b, self.c, self.e)
-        h = normal_load_n * g
-        x = self.b * slip
-        phi = x - self.e * (x - np.arctan(x))
-        dg = (np.cos(self.c * np.arctan(phi)) * self.c / (1.0 + phi * phi)
-              * (1.0 - self.e + self.e / (1.0 + x * x)) * self.b)
-        r = (force_var + (self.mu * normal_load_n * dg) ** 2 * slip_var
-             + (self.mu * g) ** 2 * normal_load_var)
-        m = excite & (np.abs(h) > 1e-6)
-        if not np.count_nonzero(m):
-            return
-        pv = self.var[m]
-        sv = h[m] * h[m] * pv + r[m]
-        k = pv * h[m] / sv
-        self.mu[m] = np.clip(self.mu[m] + k * (force_n[m] - h[m] * self.mu[m]),
-                             s.friction_min, s.friction_max)
-        self.var[m] = np.maximum((1.0 - k * h[m]) * pv, 1e-8)
-        self.excited |= m
-        self._update_low()
+        friction_update(self.m, slip, slip_var, force_n, force_var, normal_load_n,
+                        normal_load_var, usable.astype(float), self._s.friction_min,
+                        self._s.friction_max)
 
     def utilisation(self, force_n: FloatArray, normal_load_n: FloatArray,
                     pessimistic: bool = False) -> FloatArray:
         """|F_x| / (μ R_z), 0 for an unloaded wheel; ``pessimistic`` uses μ − 2σ."""
-        cap = (self.mu_low if pessimistic else self.mu) * normal_load_n
-        loaded = cap > 1.0
-        if bool(loaded.all()):  # the usual cycle, without the dear np.where
-            u = np.abs(force_n) / cap
-        else:
-            u = np.where(loaded, np.abs(force_n) / np.maximum(cap, 1.0), 0.0)
-        return np.asarray(np.minimum(u, 10.0), dtype=float)
+        out = np.empty(self.m.shape[1])
+        utilisation_kernel(self.m, force_n, normal_load_n, pessimistic, out)
+        return out

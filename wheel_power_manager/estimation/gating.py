@@ -14,8 +14,8 @@ Per wheel a small state machine decides whether the sensor is trusted (``valid``
 
 Frame inputs are checked first: per-wheel shapes (:func:`per_wheel`), torques
 (:func:`torque_inputs`) and the scalars — IMU, ground speed — (:func:`scalar_inputs`).
-The common case (every wheel fine) costs a handful of vector operations: each rule is first
-tested for all wheels at once and only walked wheel by wheel when it fires.
+The state machine runs as one compiled kernel over the rows of :attr:`WheelGate.m`
+(:func:`gate_judge`); Python only builds the warning text when a wheel changes state.
 """
 
 from __future__ import annotations
@@ -24,20 +24,112 @@ import math
 
 import numpy as np
 
+from ..core.jit import kernel
 from ..core.types import SensorFrame
 from ..core.vehicle import BoolArray, FloatArray
 from ..errors import InputError
 from .settings import EstimatorSettings
-
-
-def all_true(mask: BoolArray) -> bool:
-    """``mask.all()`` at a third of the cost (small arrays, called every cycle)."""
-    return bool(int(np.count_nonzero(mask)) == int(mask.shape[0]))
+from .wheels import Mat
 
 
 def finite_in_range(value: float | None, limit: float) -> bool:
     """True for a finite number with ``|value| ≤ limit``."""
     return value is not None and math.isfinite(value) and bool(abs(value) <= limit)
+
+
+# WheelGate.m rows (flags as 0/1, times in s, NaN = not set)
+VALID, LAST_FRESH, REJECTS, SLOW_SINCE, FROZEN_VALUE, FROZEN_SPEED, AGREE_SINCE, EVER_SEEN, \
+    WHY = range(9)
+#: WheelGate.m[WHY] after gate_judge(): why a wheel was excluded this cycle, or READMITTED
+WHY_NONE, WHY_STALE, WHY_REJECTS, WHY_SLOW, WHY_FROZEN, WHY_OTHER, WHY_READMITTED = range(7)
+WHY_TEXT = ("", "stale (no fresh sample)", "implausible samples (absurd or jumping)",
+            "reads far below the vehicle speed while not braking",
+            "value frozen while the vehicle speed changed", "implausible")
+# GateConfig vector (settings the kernel reads)
+G_STALE, G_FAIL_COUNT, G_SLOW_FRAC, G_SLOW_S, G_FROZEN_DV, G_RECOVER_S = range(6)
+
+
+@kernel("int64(float64[:,:], float64[:], float64, float64[:], float64[:], float64[:], "
+        "float64[:], float64, float64, float64)")
+def gate_judge(g: Mat, cfg: Mat, t: float, raw: Mat, usable: Mat, jump: Mat, wsm: Mat,
+               speed_mps: float, speed_std: float, accel: float) -> int:
+    """Update validity with this cycle's evidence (module docstring); returns how many
+    wheels were excluded or re-admitted (``g[WHY]`` says which and why).
+
+    ``usable``: fresh, finite, in range (1/0).  ``jump``: usable but rejected by the wheel's
+    own filter (1/0).  ``wsm``: ``ω r`` of the raw sample on the vehicle x axis, m/s (NaN if
+    none).  ``speed_mps``/``speed_std``: the fused vehicle speed predicted for this cycle."""
+    n = g.shape[1]
+    speed = abs(speed_mps)
+    slow_ok = speed > 3.0 and speed_std < 0.2 * speed and accel > -3.0
+    changes = 0
+    all_valid = True
+    candidate = np.zeros(n, dtype=np.bool_)  # for re-admission
+    for i in range(n):
+        g[WHY, i] = WHY_NONE
+        use = usable[i] != 0.0
+        if use and g[EVER_SEEN, i] == 0.0:
+            # A sensor heard from for the first time is trusted until proven otherwise.
+            g[VALID, i] = 1.0
+        accepted = use and jump[i] == 0.0
+        if accepted:
+            g[LAST_FRESH, i] = t
+            g[EVER_SEEN, i] = 1.0
+            g[REJECTS, i] = 0.0
+        elif not math.isnan(raw[i]):
+            # A sample that came but was not accepted counts against the sensor.
+            g[REJECTS, i] += 1.0
+        valid = g[VALID, i] != 0.0
+        stale = t - g[LAST_FRESH, i] > cfg[G_STALE]
+        rejected = g[REJECTS, i] >= cfg[G_FAIL_COUNT]
+        slow = slow_ok and use and abs(wsm[i]) < cfg[G_SLOW_FRAC] * speed
+        slow_fail = False
+        if not slow:
+            g[SLOW_SINCE, i] = np.nan
+        else:
+            if math.isnan(g[SLOW_SINCE, i]):
+                g[SLOW_SINCE, i] = t
+            slow_fail = t - g[SLOW_SINCE, i] >= cfg[G_SLOW_S]
+        changed = use and raw[i] != g[FROZEN_VALUE, i]
+        if changed:
+            g[FROZEN_VALUE, i] = raw[i]
+            g[FROZEN_SPEED, i] = speed_mps
+        frozen = (use and not changed
+                  and abs(speed_mps - g[FROZEN_SPEED, i]) > cfg[G_FROZEN_DV])
+        if valid and (stale or rejected or slow_fail or frozen):
+            if stale:
+                why = WHY_STALE
+            elif rejected:
+                why = WHY_REJECTS
+            elif slow:
+                why = WHY_SLOW
+            elif frozen:
+                why = WHY_FROZEN
+            else:
+                why = WHY_OTHER
+            g[WHY, i] = why
+            g[VALID, i] = 0.0
+            g[AGREE_SINCE, i] = np.nan
+            changes += 1
+        all_valid = all_valid and g[VALID, i] != 0.0
+        candidate[i] = accepted and not frozen and not slow
+    if all_valid:
+        return changes
+    tol = 3.0 * speed_std + 0.1 * abs(speed_mps) + 0.3
+    for i in range(n):
+        agree = (candidate[i] and g[VALID, i] == 0.0
+                 and abs(wsm[i] - speed_mps) <= tol)
+        if not agree:
+            g[AGREE_SINCE, i] = np.nan
+            continue
+        if math.isnan(g[AGREE_SINCE, i]):
+            g[AGREE_SINCE, i] = t
+        if t - g[AGREE_SINCE, i] >= cfg[G_RECOVER_S]:
+            g[VALID, i] = 1.0
+            g[REJECTS, i] = 0.0
+            g[WHY, i] = WHY_READMITTED
+            changes += 1
+    return changes
 
 
 class WheelGate:
@@ -47,126 +139,40 @@ class WheelGate:
         self.names = names
         self._s = settings
         n = len(names)
-        self.valid = np.zeros(n, dtype=bool)
+        self.m = np.zeros((9, n))
+        self.m[LAST_FRESH] = -np.inf
+        self.m[[SLOW_SINCE, FROZEN_VALUE, FROZEN_SPEED, AGREE_SINCE]] = np.nan
         self.reason = [""] * n
-        self.last_fresh_t = np.full(n, -np.inf)
-        self.rejects = np.zeros(n, dtype=np.int64)
-        self.slow_since = np.full(n, np.nan)
-        self.frozen_value = np.full(n, np.nan)
-        self.frozen_speed = np.full(n, np.nan)
-        self.agree_since = np.full(n, np.nan)
-        self.ever_seen = np.zeros(n, dtype=bool)
+        self.cfg = np.array([settings.wheel_stale_s, settings.wheel_fail_count,
+                             settings.implausible_slow_fraction, settings.implausible_slow_s,
+                             settings.frozen_speed_change_mps, settings.wheel_recover_s],
+                            dtype=float)
 
-    def screen(self, omega_radps: FloatArray) -> tuple[BoolArray, BoolArray]:
-        """Split raw samples into (usable, absurd); NaN (no sample) is neither."""
-        with np.errstate(invalid="ignore"):
-            usable = np.abs(omega_radps) <= self._s.max_wheel_speed_radps
-        absurd = ~usable & ~np.isnan(omega_radps)
-        return usable, absurd
+    @property
+    def valid(self) -> BoolArray:
+        return np.asarray(self.m[VALID] != 0.0)
 
-    def judge(self, t_s: float, raw_radps: FloatArray, usable: BoolArray, jump: BoolArray,
-              wheel_speed_mps: FloatArray, speed_mps: float, speed_std_mps: float,
-              accel_mps2: float) -> list[str]:
-        """Update validity with this cycle's evidence; returns newly raised warnings.
-
-        ``usable``: fresh, finite, in range.  ``jump``: usable but rejected by the wheel's own
-        filter.  ``wheel_speed_mps``: ``ω r`` of the raw sample on the vehicle x axis (NaN if
-        none).  ``speed_mps``: the fused vehicle speed predicted for this cycle.
-        """
-        s = self._s
-        never = usable & ~self.ever_seen
-        if np.count_nonzero(never):
-            # A sensor heard from for the first time is trusted until proven otherwise.
-            self.valid |= never
-        accepted = usable & ~jump
-        n = accepted.shape[0]
-        every = all_true(accepted)
-        # (All accepted is the usual cycle: np.where is the dearest call on short arrays.)
-        self.last_fresh_t = (np.full(n, t_s) if every
-                             else np.where(accepted, t_s, self.last_fresh_t))
-        self.ever_seen |= accepted
-        # A sample that came but was not accepted counts against the sensor; none resets.
-        self.rejects = (np.zeros(n, dtype=np.int64) if every
-                        else np.where(accepted, 0, self.rejects + ~np.isnan(raw_radps)))
-        valid = self.valid
-        fail = valid & (((t_s - self.last_fresh_t) > s.wheel_stale_s)
-                        | (self.rejects >= s.wheel_fail_count))
-
-        speed = abs(speed_mps)
-        with np.errstate(invalid="ignore"):
-            if speed > 3.0 and speed_std_mps < 0.2 * speed and accel_mps2 > -3.0:
-                slow = usable & (np.abs(wheel_speed_mps) < s.implausible_slow_fraction * speed)
-            else:
-                slow = np.zeros_like(usable)
-            changed = usable & (raw_radps != self.frozen_value)
-        if np.count_nonzero(slow) or np.count_nonzero(~np.isnan(self.slow_since)):
-            self.slow_since[~slow] = np.nan
-            newly = slow & np.isnan(self.slow_since)
-            self.slow_since[newly] = t_s
-            fail |= valid & slow & ((t_s - self.slow_since) >= s.implausible_slow_s)
-        if all_true(changed):
-            self.frozen_value = np.array(raw_radps, dtype=float)
-            self.frozen_speed = np.full(n, speed_mps)
-        else:
-            self.frozen_value = np.where(changed, raw_radps, self.frozen_value)
-            self.frozen_speed = np.where(changed, speed_mps, self.frozen_speed)
-        frozen = usable & ~changed
-        if np.count_nonzero(frozen):
-            frozen &= np.abs(speed_mps - self.frozen_speed) > s.frozen_speed_change_mps
-            fail |= valid & frozen
-
+    def changes(self) -> list[str]:
+        """Reasons and warnings for the wheels :func:`gate_judge` excluded or re-admitted."""
         warnings: list[str] = []
-        if np.count_nonzero(fail):
-            for i in np.flatnonzero(fail):
-                why = self._why(int(i), t_s, slow, frozen)
-                valid[i] = False
-                self.reason[i] = why
-                self.agree_since[i] = np.nan
-                warnings.append(f"wheel {self.names[i]} excluded: {why}")
-
-        if not all_true(valid):
-            self._readmit(t_s, accepted & ~frozen & ~slow, wheel_speed_mps, speed_mps,
-                          speed_std_mps)
-        return warnings
-
-    def _why(self, i: int, t_s: float, slow: BoolArray, frozen: BoolArray) -> str:
-        s = self._s
-        if t_s - self.last_fresh_t[i] > s.wheel_stale_s:
-            return "stale (no fresh sample)"
-        if self.rejects[i] >= s.wheel_fail_count:
-            return "implausible samples (absurd or jumping)"
-        if slow[i]:
-            return "reads far below the vehicle speed while not braking"
-        if frozen[i]:
-            return "value frozen while the vehicle speed changed"
-        return "implausible"
-
-    def _readmit(self, t_s: float, candidate: BoolArray, wheel_speed_mps: FloatArray,
-                 speed_mps: float, speed_std_mps: float) -> None:
-        tol = 3.0 * speed_std_mps + 0.1 * abs(speed_mps) + 0.3
-        with np.errstate(invalid="ignore"):
-            agree = candidate & ~self.valid & (np.abs(wheel_speed_mps - speed_mps) <= tol)
-        self.agree_since[~agree] = np.nan
-        start = agree & np.isnan(self.agree_since)
-        self.agree_since[start] = t_s
-        readmit = agree & (t_s - self.agree_since >= self._s.wheel_recover_s)
-        if np.count_nonzero(readmit):
-            self.valid[readmit] = True
-            self.rejects[readmit] = 0
-            for i in np.flatnonzero(readmit):
+        for i, why in enumerate(self.m[WHY].tolist()):
+            if why == WHY_READMITTED:
                 self.reason[i] = ""
+            elif why != WHY_NONE:
+                self.reason[i] = WHY_TEXT[int(why)]
+                warnings.append(f"wheel {self.names[i]} excluded: {self.reason[i]}")
+        return warnings
 
     def first_contact(self, t_s: float, usable: BoolArray) -> None:
         """At start-up every wheel with a usable sample is trusted until proven otherwise."""
-        self.valid |= usable & ~self.ever_seen
-        self.ever_seen |= usable
-        self.last_fresh_t[usable] = t_s
-        self.frozen_value[usable] = np.nan
+        m = self.m
+        m[VALID] = np.where(usable & (m[EVER_SEEN] == 0.0), 1.0, m[VALID])
+        m[EVER_SEEN] = np.where(usable, 1.0, m[EVER_SEEN])
+        m[LAST_FRESH] = np.where(usable, t_s, m[LAST_FRESH])
+        m[FROZEN_VALUE] = np.where(usable, np.nan, m[FROZEN_VALUE])
 
     def excluded_warnings(self) -> list[str]:
         """One line per wheel currently excluded (repeated every cycle it stays excluded)."""
-        if all_true(self.valid):
-            return []
         return [f"wheel {self.names[i]} invalid: {self.reason[i] or 'no sample yet'}"
                 for i in np.flatnonzero(~self.valid)]
 
@@ -176,11 +182,13 @@ class WheelGate:
 MAX_YAW_RATE_RADPS = 5.0
 
 
-def per_wheel(arr: FloatArray | None, n: int, name: str) -> FloatArray:
-    """A per-wheel array of length n (all NaN when absent); a wrong shape is malformed
-    input (:class:`InputError`), not bad data: the caller wired the wrong vehicle."""
+def per_wheel(arr: FloatArray | None, n: int, name: str,
+              absent: FloatArray | None = None) -> FloatArray:
+    """A per-wheel array of length n (``absent``, or all NaN, when there is none); a wrong
+    shape is malformed input (:class:`InputError`), not bad data: the caller wired the wrong
+    vehicle."""
     if arr is None:
-        return np.full(n, np.nan)
+        return np.full(n, np.nan) if absent is None else absent
     a = np.asarray(arr, dtype=float)
     if a.shape != (n,):
         raise InputError(f"SensorFrame.{name}: shape {a.shape}, expected ({n},)")
@@ -188,18 +196,17 @@ def per_wheel(arr: FloatArray | None, n: int, name: str) -> FloatArray:
 
 
 def torque_inputs(frame: SensorFrame, applied: FloatArray | None, n: int,
-                  limit_nm: FloatArray) -> FloatArray:
-    """Measured torque, else the applied one, N·m; NaN where unknown.  A torque far beyond
-    the actuator (``limit_nm``) is a corrupt sample and is treated as unknown."""
-    tq = per_wheel(frame.wheel_torque_nm, n, "wheel_torque_nm")
-    if applied is not None:
-        ap = np.asarray(applied, dtype=float)
-        if ap.shape != (n,):
-            raise InputError(f"applied_torque_nm: shape {ap.shape}, expected ({n},)")
-        missing = np.isnan(tq)
-        tq = np.array(ap, dtype=float) if all_true(missing) else np.where(missing, ap, tq)
-    ok = np.abs(tq) <= limit_nm
-    return tq if all_true(ok) else np.where(ok, tq, np.nan)
+                  absent: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(measured, applied) torques, N·m, shape-checked; ``absent`` (all NaN) for either
+    when not given.  ``cycle.screen_inputs`` merges them (measured, else applied) and
+    treats a torque far beyond the actuator as unknown."""
+    tq = per_wheel(frame.wheel_torque_nm, n, "wheel_torque_nm", absent)
+    if applied is None:
+        return tq, absent
+    ap = np.asarray(applied, dtype=float)
+    if ap.shape != (n,):
+        raise InputError(f"applied_torque_nm: shape {ap.shape}, expected ({n},)")
+    return tq, ap
 
 
 def scalar_inputs(frame: SensorFrame, s: EstimatorSettings, warnings: list[str]

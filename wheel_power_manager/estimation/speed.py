@@ -10,21 +10,29 @@ measures ``V/(1 + ε) ≈ V − V̂ ε``, a row whose H changes with V̂ (still 
 is what keeps the filter honest about a speed that rests on the radii: without a ground speed
 its variance stays at the prior and so does the speed's; with one, ε is estimated, fed back
 into the radii (``take_scale``) and reset, as in an error-state filter.
-All measurements of one cycle go into one stacked update: filterpy's update costs the same
-for one row or five, and the wheels are fused into one row beforehand (identical H rows with
-independent noise: the information-weighted mean is exactly the sequential update).
+All measurements of one cycle go into one stacked update, and the wheels are fused into one
+row beforehand (identical H rows with independent noise: the information-weighted mean is
+exactly the sequential update).
+
+filterpy's ``KalmanFilter`` holds the state; its predict and update are run as compiled
+kernels with the same equations (:func:`kf_predict`, :func:`kf_update`) on the object's own
+``x`` and ``P``, leaving ``x_prior``, ``P_prior``, ``K``, ``y``, ``S``, ``SI``, ``z``,
+``x_post`` and ``P_post`` as filterpy's own predict/update would (test_estim_filter checks
+both against filterpy to 1e-12).  filterpy's calls cost 20–60 µs of small numpy calls here.
+
 """
 
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from ..core.jit import kernel
 from ..core.vehicle import GRAVITY_MPS2, FloatArray
 from .settings import EstimatorSettings
+from .wheels import Mat
 
 IDX_SPEED = 0
 IDX_ACCEL = 1
@@ -32,18 +40,112 @@ IDX_GRADE = 2
 IDX_BIAS = 3
 IDX_SCALE = 4
 N_STATE = 5
+MAX_ROWS = 4  # IMU, force balance, wheels, ground speed
 
 
-class ScalarMeasurement(NamedTuple):
-    """One row ``z = h·x + v``, ``v ~ N(0, var)`` (a tuple: built several times a cycle)."""
+@kernel("void(float64[:,:], float64[:,:], float64[:,:])")
+def _mul(a: Mat, b: Mat, out: Mat) -> None:
+    """``out = a @ b`` (explicit loops: numba's matmul wants contiguous arrays)."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[1]):
+            acc = 0.0
+            for k in range(a.shape[1]):
+                acc += a[i, k] * b[k, j]
+            out[i, j] = acc
 
-    h: tuple[float, float, float, float, float]
-    z: float
-    var: float
+
+@kernel("void(float64[:], float64[:,:], float64[:,:], float64[:,:], float64[:], "
+        "float64[:,:])")
+def kf_predict(x: Mat, p: Mat, f: Mat, q: Mat, x_prior: Mat, p_prior: Mat) -> None:
+    """filterpy's ``predict(F=f, Q=q)``: ``x = F x``, ``P = F P Fᵀ + Q``, in place."""
+    n = x.shape[0]
+    fx = np.zeros(n)
+    for i in range(n):
+        for k in range(n):
+            fx[i] += f[i, k] * x[k]
+    fp = np.empty((n, n))
+    _mul(f, p, fp)
+    for i in range(n):
+        x[i] = fx[i]
+        x_prior[i] = fx[i]
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += fp[i, k] * f[j, k]
+            p[i, j] = acc + q[i, j]
+    for i in range(n):
+        for j in range(n):
+            p_prior[i, j] = p[i, j]
+
+
+@kernel("boolean(float64[:], float64[:,:], float64[:,:], float64[:], float64[:], int64, "
+        "float64[:], float64[:,:], float64[:,:], float64[:,:], float64[:], float64[:,:])")
+def kf_update(x: Mat, p: Mat, h: Mat, z: Mat, r: Mat, consider: int, y: Mat, s: Mat,
+              si: Mat, k: Mat, x_post: Mat, p_post: Mat) -> bool:
+    """filterpy's ``update(z, R=diag(r), H=h)`` with the first ``len(z)`` rows of ``h``
+    (Joseph form, as filterpy), then ``P = (P + Pᵀ)/2``; ``consider`` ≥ 0 makes that state a
+    Schmidt consider state (its gain row is zero; Joseph form is valid for any gain).
+    Writes y, S, SI, K as filterpy leaves them; returns whether x and P are finite."""
+    n = x.shape[0]
+    m = z.shape[0]
+    ht = np.empty((n, m))
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            ht[j, i] = h[i, j]
+            acc += h[i, j] * x[j]
+        y[i] = z[i] - acc
+    pht = np.empty((n, m))
+    _mul(p, ht, pht)
+    sm = np.empty((m, m))
+    _mul(h[:m, :], pht, sm)
+    for i in range(m):
+        sm[i, i] += r[i]
+    inv = np.empty((m, m))
+    inv[:, :] = np.linalg.inv(sm)
+    kk = np.empty((n, m))
+    _mul(pht, inv, kk)
+    if consider >= 0:
+        kk[consider, :] = 0.0
+    ikh = np.empty((n, n))
+    _mul(kk, h[:m, :], ikh)
+    for i in range(n):
+        for j in range(n):
+            ikh[i, j] = (1.0 if i == j else 0.0) - ikh[i, j]
+    tmp = np.empty((n, n))
+    _mul(ikh, p, tmp)
+    p_new = np.empty((n, n))
+    _mul(tmp, ikh.T, p_new)
+    finite = True
+    for i in range(n):
+        acc = 0.0
+        for j in range(m):
+            acc += kk[i, j] * y[j]
+        x[i] = x[i] + acc
+        x_post[i] = x[i]
+        finite = finite and math.isfinite(x[i])
+    for i in range(n):
+        for j in range(n):
+            krk = 0.0
+            for c in range(m):
+                krk += kk[i, c] * r[c] * kk[j, c]
+            p_new[i, j] += krk
+    for i in range(n):
+        for j in range(n):
+            v = 0.5 * (p_new[i, j] + p_new[j, i])
+            p[i, j] = v
+            p_post[i, j] = v
+            finite = finite and math.isfinite(v)
+    s[:, :] = sm
+    si[:, :] = inv
+    k[:, :] = kk
+    return finite
 
 
 class SpeedFilter:
-    """filterpy ``KalmanFilter`` behind a small interface; see module docstring."""
+    """filterpy ``KalmanFilter`` behind a small interface; see module docstring.
+
+    A cycle adds its rows (:meth:`add_row`) and then calls :meth:`update` once."""
 
     def __init__(self, settings: EstimatorSettings, grade_prior_rad: float) -> None:
         self._s = settings
@@ -51,17 +153,29 @@ class SpeedFilter:
         self._kf = KalmanFilter(dim_x=N_STATE, dim_z=1)
         self._f = np.eye(N_STATE)
         self._q = np.zeros((N_STATE, N_STATE))
-        self._eye = np.eye(N_STATE)
+        self._h = np.zeros((MAX_ROWS, N_STATE))
+        self._z = np.zeros(MAX_ROWS)
+        self._r = np.zeros(MAX_ROWS)
+        self._rows = 0
+        # What filterpy's update leaves behind, one set per row count (arrays reused).
+        self._out = [(np.zeros(m), np.zeros((m, m)), np.zeros((m, m)),
+                      np.zeros((N_STATE, m))) for m in range(MAX_ROWS + 1)]
         self.initialised = False
 
     def initialise(self, speed_mps: float, speed_var: float) -> None:
         s = self._s
-        self._kf.x = np.array([speed_mps, 0.0, GRAVITY_MPS2 * np.sin(self._grade_prior), 0.0,
-                               0.0])
+        kf = self._kf
+        kf.x = np.array([speed_mps, 0.0, GRAVITY_MPS2 * np.sin(self._grade_prior), 0.0, 0.0])
         gstd = GRAVITY_MPS2 * s.grade_prior_std_rad
-        self._kf.P = np.diag([speed_var, 1.0, gstd * gstd, s.bias_prior_std_mps2 ** 2,
-                              s.radius_prior_rel_std ** 2])
+        kf.P = np.diag([speed_var, 1.0, gstd * gstd, s.bias_prior_std_mps2 ** 2,
+                        s.radius_prior_rel_std ** 2])
+        kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
+        kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
         self.initialised = True
+
+    @property
+    def kf(self) -> KalmanFilter:
+        return self._kf
 
     @property
     def x(self) -> FloatArray:
@@ -84,47 +198,51 @@ class SpeedFilter:
     def predict(self, dt_s: float) -> None:
         """Constant acceleration over dt, white jerk; grade walks with distance, bias slowly."""
         s = self._s
-        f = self._f
-        f[IDX_SPEED, IDX_ACCEL] = dt_s
+        self._f[IDX_SPEED, IDX_ACCEL] = dt_s
         q = self._q
         qj = s.jerk_psd
         q[0, 0] = qj * dt_s ** 3 / 3.0
         q[0, 1] = q[1, 0] = qj * dt_s ** 2 / 2.0
         q[1, 1] = qj * dt_s
-        speed = abs(float(self._kf.x[IDX_SPEED]))
-        q[2, 2] = s.grade_psd * max(speed, 1.0) * dt_s
+        q[2, 2] = s.grade_psd * max(abs(float(self._kf.x[IDX_SPEED])), 1.0) * dt_s
         q[3, 3] = s.bias_psd * dt_s
         q[4, 4] = s.radius_psd * dt_s
-        self._kf.predict(F=f, Q=q)
+        kf = self._kf
+        kf_predict(kf.x, kf.P, self._f, q, kf.x_prior, kf.P_prior)
+        self._rows = 0
 
-    def innovation(self, h: FloatArray, z: float, var: float) -> tuple[float, float]:
-        """Innovation and its variance for a row against the current (prior) state."""
-        x = self.x
-        p = self.p
-        nu = z - float(h @ x)
-        return nu, float(h @ p @ h) + var
+    def add_row(self, h: tuple[float, float, float, float, float], z: float,
+                var: float) -> None:
+        """One row ``z = h·x + v``, ``v ~ N(0, var)`` for this cycle's update."""
+        k = self._rows
+        self._h[k] = h
+        self._z[k] = z
+        self._r[k] = var
+        self._rows = k + 1
 
-    def update(self, rows: list[ScalarMeasurement], learn_scale: bool) -> None:
-        """One stacked update with every accepted measurement of the cycle.
+    def update(self, learn_scale: bool) -> bool:
+        """One stacked update with the rows added since :meth:`predict`; False if the state
+        became non-finite.
 
         ``learn_scale`` False makes ε a *consider* state (Schmidt–Kalman): its uncertainty
         still widens the others, but the update may not move it.  Only a ground speed with
         lightly loaded wheels can tell a radius error from slip; anywhere else a radius
         "learned" would be slip the tyre model missed.
         """
-        if not rows:
-            return
-        h = np.array([r[0] for r in rows], dtype=float)
-        z = np.array([r[1] for r in rows], dtype=float)
-        r = np.diag([r[2] for r in rows])
+        m = self._rows
+        self._rows = 0
         kf = self._kf
-        if learn_scale:
-            kf.update(z, R=r, H=h)
-        else:
-            schmidt_update(kf, z, r, h, self._eye)
-        # Joseph form keeps P symmetric in exact arithmetic; rounding still drifts it.
-        p = kf.P
-        kf.P = 0.5 * (p + p.T)
+        if m == 0:
+            return self.is_finite()
+        y, s, si, k = self._out[m]
+        z = self._z[:m].copy()
+        ok = kf_update(kf.x, kf.P, self._h, z, self._r[:m], -1 if learn_scale else IDX_SCALE,
+                       y, s, si, k, kf.x_post, kf.P_post)
+        kf.y, kf.S, kf.SI, kf.K, kf.z = y, s, si, k, z
+        kf._log_likelihood = None
+        kf._likelihood = None
+        kf._mahalanobis = None
+        return bool(ok)
 
     def take_scale(self) -> float:
         """Hand the estimated common radius error over to the radii and reset it to 0."""
@@ -136,48 +254,5 @@ class SpeedFilter:
         """Admit that the speed is lost (long dropout, re-acquisition): widen its variance."""
         self._kf.P[IDX_SPEED, IDX_SPEED] += extra_var
 
-    def set_speed(self, speed_mps: float, speed_var: float) -> None:
-        """Re-acquire the speed (all wheels disagreed with the prediction)."""
-        self._kf.x[IDX_SPEED] = speed_mps
-        p = self._kf.P
-        p[IDX_SPEED, :] = 0.0
-        p[:, IDX_SPEED] = 0.0
-        p[IDX_SPEED, IDX_SPEED] = speed_var
-
     def is_finite(self) -> bool:
         return math.isfinite(float(self._kf.x.sum()) + float(self._kf.P.sum()))
-
-
-def schmidt_update(kf: KalmanFilter, z: FloatArray, r: FloatArray, h: FloatArray,
-                   eye: FloatArray) -> None:
-    """The Kalman update of ``kf`` with ε (:data:`IDX_SCALE`) a consider state: the gain's ε
-    row is zero, the covariance follows in Joseph form (valid for any gain).
-
-    filterpy's ``update`` computes the optimal gain and its posterior, which the Schmidt
-    filter would then throw away and redo; this writes the same equations once.  The state
-    stays in the filterpy object (``x``, ``P``, and ``K``, ``y``, ``S`` as filterpy sets
-    them, with the Schmidt gain in ``K``); test_estim_filter checks it against filterpy's
-    ``update`` followed by the Schmidt correction to 1e-12.
-    """
-    x = kf.x
-    p = kf.P
-    y = z - h @ x
-    pht = p @ h.T
-    s = h @ pht + r
-    si = np.linalg.inv(s)
-    k = pht @ si
-    k[IDX_SCALE, :] = 0.0
-    ikh = eye - k @ h
-    kf.x = x + k @ y
-    kf.P = ikh @ p @ ikh.T + k @ r @ k.T
-    # What filterpy's update leaves behind, so the object reads the same afterwards.
-    kf.y = y
-    kf.S = s
-    kf.SI = si
-    kf.K = k
-    kf.z = z.copy()
-    kf.x_post = kf.x.copy()
-    kf.P_post = kf.P.copy()
-    kf._log_likelihood = None
-    kf._likelihood = None
-    kf._mahalanobis = None
