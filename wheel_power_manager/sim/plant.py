@@ -3,11 +3,9 @@
 State: chassis velocities at the CG in the body frame (``vx``, ``vy``, yaw rate ``r``), path
 distance, elevation, heading; wheel angular speeds ω_i (so slip is a state, not an input);
 chassis heave/pitch/roll on one spring + damper per wheel, driven by the load transfer and
-the road micro-profile, giving the normal loads R_z,i.  The loop over time is the caller's
-(1 kHz or faster).  The step is a scalar loop over the wheels in Python floats and ``math``
-(per-wheel states are kept as lists; the array properties are copies): with 8 wheels that
-is ~3× cheaper than the same arithmetic as ~90 numpy calls on 8-element arrays, whose
-per-call overhead (~1 µs) dominates.  The terrain (numpy) is looked up every 10 steps.
+the road micro-profile, giving the normal loads R_z,i.  The step itself is the compiled
+kernel in ``sim.plant_kernel`` (with the driveline inside, so a control period of 10 steps
+is one call); this class sets up its arrays and reads the results out of them.
 
 Integration (fixed step ``dt``):
 - wheel spin is *linearly implicit*: ``ω⁺ = ω + dt (T − r F(ω)) / (J + dt r ∂F/∂ω)``.  The
@@ -38,28 +36,40 @@ import math
 
 import numpy as np
 
+from ..core.jit import kernel
 from ..core.loads import normal_loads_n
 from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
 from ..errors import InputError
-from .plant_types import EnergyBooks, PlantOptions, WheelForces
-from .terrain import PathTerrain, TerrainSample
+from . import plant_kernel as pk
+from .plant_types import DrivelineArrays, EnergyBooks, PlantOptions, WheelForces
+from .terrain import PathTerrain
 
 __all__ = ["EnergyBooks", "Plant", "PlantOptions", "WheelForces"]
 
-V_EPS_MPS = 0.3
-V_LAT_FLOOR_MPS = 3.0
-#: rolling resistance fades in over this speed (tanh), so a parked vehicle is not pushed
-V_ROLL_MPS = 0.05
-#: the terrain is looked up every this many steps; the road input to the
-#: suspension is interpolated linearly in between, μ, f and the tyre shape are held (10 ms:
-#: 5 cm of road at 5 m/s, the grid spacing; at 20 m/s wavelengths below ~0.4 m are
-#: smoothed, which the tyre's contact patch does anyway)
-TERRAIN_EVERY = 10
-_INV_V_ROLL = 1.0 / V_ROLL_MPS
+V_EPS_MPS = pk.V_EPS_MPS
+V_LAT_FLOOR_MPS = pk.V_LAT_FLOOR_MPS
+TERRAIN_EVERY = pk.TERRAIN_EVERY
+
+
+@kernel("UniTuple(float64, 3)(float64[:], float64[:], float64[:], float64[:], float64[:], "
+        "float64[:])")
+def _energy_sums(pos: FloatArray, total: FloatArray, loss_pos: FloatArray,
+                 loss_neg: FloatArray, inertia: FloatArray, omega: FloatArray
+                 ) -> tuple[float, float, float]:
+    """Σ∫Tω dt, the branch losses Σ E⁺ l⁺ + Σ E⁻ l⁻ (E⁻ = total − E⁺ ≤ 0) and Σ J ω²."""
+    wheel = branch = spin = 0.0
+    for i in range(pos.shape[0]):
+        neg = total[i] - pos[i]
+        wheel += pos[i] + neg
+        branch += pos[i] * loss_pos[i] + neg * loss_neg[i]
+        spin += inertia[i] * omega[i] * omega[i]
+    return wheel, branch, spin
 
 
 class Plant:
-    """The vehicle on its terrain.  ``step(torque, dt)`` advances by one plant step."""
+    """The vehicle on its terrain.  ``step(torque, dt)`` advances by one plant step with
+    the given wheel torques; ``advance(n, dt, driveline)`` by ``n`` steps with a driveline's
+    torques (``sim.driveline``)."""
 
     def __init__(self, vehicle: VehicleParams, terrain: PathTerrain,
                  options: PlantOptions | None = None) -> None:
@@ -70,6 +80,7 @@ class Plant:
         self.vehicle = vehicle
         self.terrain = terrain
         self.options = opt
+        self.n = n
         self.m = vehicle.mass_kg
         self.iz = vehicle.yaw_inertia_kgm2
         self.ip = vehicle.yaw_inertia_kgm2
@@ -87,64 +98,44 @@ class Plant:
         static = normal_loads_n(vehicle)
         pre = np.ones(n) if opt.preload_scale is None else np.asarray(opt.preload_scale, float)
         self.static_load_n = static
-        self._mean_static_n = float(np.mean(static))
         self.delta0 = static / self.k * pre
         self.steer_rad = np.zeros(n)
-        # chassis
-        self.t_s = 0.0
-        #: plant steps taken so far
-        self.steps = 0
-        self.s_m = 0.0
-        self.elev_m = 0.0
-        self.psi = 0.0
-        self.y_m = 0.0
-        self.vx = float(opt.initial_speed_mps)
-        self.vy = 0.0
-        self.r = 0.0
-        self.ax = 0.0
-        self.ay = 0.0
-        #: the hot path keeps the per-wheel states as Python lists: on 8 wheels a scalar
-        #: loop with ``math`` costs a fraction of ~90 numpy calls of ~1 µs each
-        self._om: list[float] = (np.full(n, self.vx) / self.r0).tolist()
-        # suspension: heave z (up), pitch p (nose up), roll q (left up), and rates
-        self._qq = [0.0] * 6  # [q, q̇]
-        self._weight = self.m * GRAVITY_MPS2
-        self._kdelta0 = self.k * self.delta0
-        self._sens = float(opt.radius_load_sensitivity_mpn)
-        self.n = n
-        self._inv_inertia = (1.0 / self.m, 1.0 / self.ip, 1.0 / self.ir)
-        self._dt = -1.0
-        self._slow_k = TERRAIN_EVERY
-        self._susp = list(zip(self.k.tolist(), (self.k * self.a).tolist(),
-                              (self.k * self.b).tolist(), self.c.tolist(),
-                              (self.c * self.a).tolist(), (self.c * self.b).tolist(),
-                              self.a.tolist(), self.b.tolist(), strict=True))
-        self._max_abs_b = float(np.max(np.abs(self.b)))
-        self._r0_list: list[float] = self.r0.tolist()
-        self._j_list: list[float] = self.j.tolist()
-        self._k_list: list[float] = self.k.tolist()
-        self._c_list: list[float] = self.c.tolist()
-        self._kd0_list: list[float] = self._kdelta0.tolist()
+        self._tables = terrain.kernel_tables()
+        pp = np.zeros(pk.N_PARAMS)
+        pp[[pk.P_M, pk.P_IZ, pk.P_H, pk.P_DRAG_K]] = self.m, self.iz, self.h, self.drag_k
+        pp[[pk.P_INV_M, pk.P_INV_IP, pk.P_INV_IR]] = 1.0 / self.m, 1.0 / self.ip, 1.0 / self.ir
+        pp[pk.P_WEIGHT] = self.m * GRAVITY_MPS2
+        pp[pk.P_SENS] = opt.radius_load_sensitivity_mpn
+        # the configured radius is the mean loaded radius, so a heavily loaded front wheel
+        # rolls on a smaller radius than a light rear one
+        pp[pk.P_MEAN_STATIC] = float(np.mean(static))
+        pp[pk.P_MAX_ABS_B] = float(np.max(np.abs(self.b)))
+        pp[pk.P_LENGTH], pp[pk.P_INV_GRID] = terrain.length_m, 1.0 / terrain.grid_m
+        pp[pk.P_GRADE_CONST] = terrain.grade_rad(0.0)
+        self._pp = pp
+        pw = np.zeros((pk.N_WHEEL_CONST, n))
+        pw[pk.W_K], pw[pk.W_C], pw[pk.W_A], pw[pk.W_B] = self.k, self.c, self.a, self.b
+        pw[pk.W_KA], pw[pk.W_KB] = self.k * self.a, self.k * self.b
+        pw[pk.W_CA], pw[pk.W_CB] = self.c * self.a, self.c * self.b
+        pw[pk.W_J], pw[pk.W_R0], pw[pk.W_KD0] = self.j, self.r0, self.k * self.delta0
+        self._pw = pw
+        self._cs = np.zeros(pk.N_CHASSIS)
+        self._cs[pk.C_VX] = float(opt.initial_speed_mps)
+        self._cs[pk.C_DT] = -1.0
+        self._cnt = np.zeros(2, dtype=np.int64)
+        self._ws = np.zeros((pk.N_WHEEL_STATE, n))
+        self._ws[pk.S_OM] = np.full(n, self._cs[pk.C_VX]) / self.r0
+        self._ws[pk.S_OM_MID] = self._ws[pk.S_OM]
+        self._hold = DrivelineArrays.hold(n)
         self._update_geometry()
         self._settle_suspension()
-        self.books = EnergyBooks()
-        #: per-wheel ∫max(Tω, 0)dt and ∫Tω dt, J: the driveline's branch losses
-        #: follow from these exactly (η⁺ on positive flow, η⁻ on negative)
-        self._wheel_pos = [0.0] * n
-        self._wheel_all = [0.0] * n
-        self._torque: list[float] | FloatArray = [0.0] * n
-        self._om_mid: list[float] = list(self._om)
-        self._st: list[tuple[float, ...]] = []
-        self._st2: list[tuple[float, ...]] = []
         self._forces: WheelForces | None = self._forces_now()
+        self._forces_step = 0
 
     # ------------------------------------------------------------------ set-up helpers
-    def _geometry(self) -> FloatArray:
-        return np.vstack([np.ones_like(self.a), self.a, self.b])  # 3 × n
-
     def _settle_suspension(self) -> None:
         """Static equilibrium on the initial grade: K q = the load change from level."""
-        g = self._geometry()
+        g = np.vstack([np.ones_like(self.a), self.a, self.b])  # 3 × n
         th = self.terrain.grade_rad(0.0)
         road = self.terrain.sample(self.s_m + self.a).road_z_m
         w = self.m * GRAVITY_MPS2
@@ -152,30 +143,34 @@ class Plant:
         # At rest on a grade the tyres hold W sin θ at ground level: a nose-up moment h W sin θ.
         rhs = (g * self.k) @ (self.delta0 + road) - np.array(
             [w * math.cos(th), -self.h * w * math.sin(th), 0.0])
-        self._qq[:3] = np.linalg.solve(kmat, rhs).tolist()
+        self._cs[pk.C_Q0:pk.C_Q2 + 1] = np.linalg.solve(kmat, rhs)
 
     def _forces_now(self) -> WheelForces:
+        """The tyre quantities before the first step (at rest on the springs, no force)."""
         ts = self.terrain.sample(self.s_m + self.a)
-        rz = self._normal_loads(ts)
-        n = self.vehicle.n_wheels
-        return WheelForces(np.zeros(n), np.zeros(n), np.zeros(n), rz,
-                           ts.rolling_resistance * rz, self._radius(rz), ts.friction)
-
-    def _normal_loads(self, ts: TerrainSample) -> FloatArray:
         q, qd = self.q, self.qd
         comp = self.delta0 + ts.road_z_m - (q[0] + q[1] * self.a + q[2] * self.b)
         rate = ts.road_slope * self.vx - (qd[0] + qd[1] * self.a + qd[2] * self.b)
-        return np.asarray(np.maximum(self.k * comp + self.c * rate, 0.0), dtype=float)
-
-    def _radius(self, rz: FloatArray) -> FloatArray:
+        rz = np.asarray(np.maximum(self.k * comp + self.c * rate, 0.0), dtype=float)
         sens = self.options.radius_load_sensitivity_mpn
-        if sens == 0.0:
-            return self.r0
-        # relative to the mean static load: the configured radius is the mean loaded radius,
-        # so a heavily loaded front wheel rolls on a smaller radius than a light rear one
-        return np.asarray(self.r0 - sens * (rz - self._mean_static_n), dtype=float)
+        rad = self.r0 if sens == 0.0 else self.r0 - sens * (rz - self._pp[pk.P_MEAN_STATIC])
+        n = self.n
+        return WheelForces(np.zeros(n), np.zeros(n), np.zeros(n), rz,
+                           ts.rolling_resistance * rz, np.asarray(rad, dtype=float),
+                           ts.friction)
 
-    # ------------------------------------------------------------------ public
+    def _update_geometry(self) -> None:
+        """The steering rows: the contact-point velocity (vx − b r, vy + a r) rotated into the
+        wheel frame gives u, w; the force rows take [F_l − R, −F_s] in the wheel frame back
+        to ΣF_x, ΣF_y, M_z at the CG."""
+        pw, a, b = self._pw, self.a, self.b
+        cs = np.array([math.cos(x) for x in self.steer_rad.tolist()])
+        sn = np.array([math.sin(x) for x in self.steer_rad.tolist()])
+        pw[pk.W_COS], pw[pk.W_SIN] = cs, sn
+        pw[pk.W_UR], pw[pk.W_WR] = -b * cs + a * sn, b * sn + a * cs
+        pw[pk.W_MZL], pw[pk.W_MZS] = a * sn - b * cs, -a * cs - b * sn
+
+    # ------------------------------------------------------------------ stepping
     def set_steer(self, steer_rad: FloatArray) -> None:
         """Road-wheel steer angles (left +), rad; held until changed."""
         steer = np.asarray(steer_rad, dtype=float)
@@ -184,272 +179,161 @@ class Plant:
         self.steer_rad = steer.copy()
         self._update_geometry()
 
-    def _update_geometry(self) -> None:
-        """Per wheel, as tuples of Python floats: the suspension and wheel constants with
-        the rows of the wheel matrix ([vx, vy, r] → u, w: the contact-point velocity
-        vx − b r, vy + a r rotated into the wheel frame), and the rows of the force matrix
-        ([F_l − R, −F_s] in the wheel frame → ΣF_x, ΣF_y, M_z at the CG)."""
-        wheel_c: list[tuple[float, ...]] = []
-        force_c: list[tuple[float, ...]] = []
-        for susp, st, j, r0 in zip(self._susp, self.steer_rad.tolist(), self._j_list,
-                                   self._r0_list, strict=True):
-            a, b = susp[6], susp[7]
-            cs, sn = math.cos(st), math.sin(st)
-            wheel_c.append((*susp, cs, sn, -b * cs + a * sn, -sn, cs, b * sn + a * cs, j, r0))
-            force_c.append((cs, sn, sn, -cs, a * sn - b * cs, -a * cs - b * sn))
-        self._wheel_c = wheel_c
-        self._uw_c = [x[8:14] for x in wheel_c]
-        self._force_c = force_c
-
-    def _sample_slow(self, dt: float) -> None:
-        """Sample the terrain now and where the wheels will be ``TERRAIN_EVERY`` steps on;
-        between the two the road input is interpolated linearly, μ, f, B, C, E are held."""
-        horizon = TERRAIN_EVERY * dt * self.vx
-        pos = self.s_m + self.a
-        rows, shape, ahead = self.terrain.fields_pair(pos, pos + horizon)
-        vx = self.vx
-        road0 = [kd + k * z + c * sl * vx for kd, k, c, (_mu, _f, z, sl)
-                 in zip(self._kd0_list, self._k_list, self._c_list, rows.tolist(), strict=True)]
-        road1 = [kd + k * z + c * sl * vx for kd, k, c, (_mu, _f, z, sl)
-                 in zip(self._kd0_list, self._k_list, self._c_list, ahead.tolist(), strict=True)]
-        inv = 1.0 / TERRAIN_EVERY
-        self._droad = [(r1 - r0) * inv for r0, r1 in zip(road0, road1, strict=True)]
-        # the first step of the period adds droad back
-        self._road = [r0 - d for r0, d in zip(road0, self._droad, strict=True)]
-        self._mu = rows[:, 0].copy()
-        self._froll = rows[:, 1].copy()
-        self._surf_w = [(mu, fr, b_, c_, e_, b_ * c_, drd) for (mu, fr, _z, _s), (b_, c_, e_), drd
-                        in zip(rows.tolist(), shape.tolist(), self._droad, strict=True)]
-        self._grade = self.terrain.grade_rad(self.s_m)
-        self._sin_g = math.sin(self._grade)
-        self._weight_cos = self._weight * math.cos(self._grade)
-        # tanh(u / 0.05) is 1 to 1e-4 above 0.25 m/s: skip it while every wheel is faster
-        self._forward = self.vx - abs(self.r) * self._max_abs_b > 4.0 * V_EPS_MPS
-        self._roll_full = self.vx > 0.5 and abs(self.r) * self._max_abs_b < 0.1
-        self._slow_k = 0
+    def advance(self, n_steps: int, dt: float, driveline: DrivelineArrays) -> None:
+        """``n_steps`` steps of ``dt`` s with the wheel torques of ``driveline`` (asked each
+        step at the start-of-step wheel speeds, booked with the mid-step speeds)."""
+        t = self._tables
+        d = driveline
+        pk.advance(n_steps, dt, self._cs, self._cnt, self._pp, self._pw, self._ws, t.flat,
+                   t.track, t.starts, t.surf, t.grade_d, t.grade_v, d.dw, d.ds, d.dk, d.axles,
+                   d.aw)
 
     def step(self, wheel_torque_nm: FloatArray, dt: float) -> None:
         """Advance by ``dt`` seconds with the given torques at the wheels (N·m)."""
-        self.step_list(np.asarray(wheel_torque_nm, dtype=float).tolist(), dt)
+        self._ws[pk.S_TQ] = np.asarray(wheel_torque_nm, dtype=float)
+        self.advance(1, dt, self._hold)
 
-    def step_list(self, torque: list[float], dt: float) -> None:
-        """:meth:`step` with the torques as a list of floats (the simulation's hot path).
+    # ------------------------------------------------------------------ state
+    @property
+    def t_s(self) -> float:
+        """Simulated time, s."""
+        return float(self._cs[pk.C_T])
 
-        A scalar loop over the wheels with ``math``: on 8 wheels this is several times
-        faster than the same arithmetic as numpy calls on 8-element arrays."""
-        if self._slow_k >= TERRAIN_EVERY or dt != self._dt:
-            if dt != self._dt:
-                self._set_dt(dt)
-            self._sample_slow(dt)
-        self._slow_k += 1
-        vx, vy, r = self.vx, self.vy, self.r
-        q0, q1, q2, qd0, qd1, qd2 = self._qq
-        sens, mean_static = self._sens, self._mean_static_n
-        forward, roll_full = self._forward, self._roll_full
-        atan, sin, cos, tanh, sqrt = math.atan, math.sin, math.cos, math.tanh, math.sqrt
-        sum_fw = sum_kj = 0.0
-        g0 = g1 = g2 = 0.0
-        road: list[float] = []
-        # per wheel: rz, roll, rad, f0, kw, g, a_w, d, u, w, bc, slip
-        st: list[tuple[float, ...]] = []
-        for ((k, ka, kb, c, ca, cb, wa, wb, uvx, uvy, ur, wvx, wvy, wr, j, r0),
-             (mu, froll, bb, cc, ee, bc, drd), rd, om, t) in zip(
-                self._wheel_c, self._surf_w, self._road, self._om, torque, strict=True):
-            rd += drd
-            road.append(rd)
-            rz = rd - (q0 * k + q1 * ka + q2 * kb + qd0 * c + qd1 * ca + qd2 * cb)
-            if rz < 0.0:
-                rz = 0.0
-            g0 += rz
-            g1 += rz * wa
-            g2 += rz * wb
-            rad = r0 if sens == 0.0 else r0 - sens * (rz - mean_static)
-            dt_rad = rad * dt
-            u = vx * uvx + vy * uvy + r * ur
-            w = vx * wvx + vy * wvy + r * wr
-            vt = om * rad
-            if forward:
-                # every contact point moves forward faster than v_eps and no wheel can turn
-                # backwards that fast within one terrain period: max(|ωr|, |u|) = max(ωr, u)
-                inv_den = 1.0 / (vt if vt > u else u)
-            else:
-                inv_den = 1.0 / max(abs(vt), abs(u), V_EPS_MPS)
-            slip = (vt - u) * inv_den
-            # Magic Formula (the core.tire formula, inlined so F and its slope share work)
-            d = mu * rz
-            x = bb * slip
-            phi = x - ee * (x - atan(x))
-            cat = cc * atan(phi)
-            f0 = d * sin(cat)
-            # dF/dω for the implicit step, without the factor (1 − E + E/(1 + x²)) ≤ 1: a
-            # slightly stiffer Jacobian, i.e. it errs on the stable (over-damped) side.
-            dc = d * cos(cat)
-            kw = (dc if dc > 0.0 else 0.0) * (bc / (phi * phi + 1.0)) * (rad * inv_den)
-            g = 1.0 / (j + dt_rad * kw)
-            a_w = t * dt - dt_rad * f0
-            kwg = kw * g
-            roll = froll * rz if roll_full else (froll * rz) * tanh(u * _INV_V_ROLL)
-            sum_fw += (f0 + kwg * a_w) - roll
-            sum_kj += kwg * (j / rad)
-            st.append((rz, roll, rad, f0, kw, g, a_w, d, u, w, bc, slip))
-        self._road = road
-        # Wheels and chassis implicitly together (linearised): F_i = f0 + kw (Δω_i − Δu/r_i),
-        # J Δω_i = dt (T_i − r_i F_i), m Δu = dt (Σ F_i − rest).  Eliminating Δω_i gives
-        # F_i = F_i^w − kw J Δu / (r D_i), D_i = J + dt r kw, and a scalar equation for Δu.
-        # Without the chassis term the tyre would see the new ω against the old speed: a
-        # one-step lag that biases the slip by ~10 % while accelerating.
-        m = self.m
-        sin_g = self._sin_g
-        drag = self.drag_k * vx * abs(vx)
-        rest = drag + self._weight * sin_g - m * vy * r
-        du = dt * (sum_fw - rest) / (m + dt * sum_kj)
-        dudt = dt * du
-        fx = fy = mz = 0.0
-        st2: list[tuple[float, ...]] = []
-        for (_rz, roll, rad, f0, kw, g, a_w, d, u, w, bc, _slip), (
-                fxl, fxs, fyl, fys, mzl, mzs) in zip(st, self._force_c, strict=True):
-            d_om = (a_w + dudt * kw) * g
-            fl = f0 + kw * (d_om - du / rad)
-            # side force inside the friction ellipse, cornering stiffness B C F_y,max
-            e2 = (d - fl) * (d + fl)
-            au = abs(u)
-            # fs is minus the side force (it opposes w); the force rows account for the sign
-            fs = (sqrt(e2) if e2 > 0.0 else 0.0) * tanh(
-                bc * w / (au if au > V_LAT_FLOOR_MPS else V_LAT_FLOOR_MPS))
-            fl_ch = fl - roll
-            fx += fxl * fl_ch + fxs * fs
-            fy += fyl * fl_ch + fys * fs
-            mz += mzl * fl_ch + mzs * fs
-            st2.append((d_om, fl, fs, roll, rad))
-        ax_body = (fx - drag - self._weight * sin_g) / m
-        vx_new = vx + dt * (ax_body + vy * r)
-        vy_new = vy + dt * (fy / m - vx * r)
-        r_new = r + dt * mz / self.iz
-        vx_m, vy_m, r_m = 0.5 * (vx + vx_new), 0.5 * (vy + vy_new), 0.5 * (r + r_new)
-        # slip: F (ω r − u); lateral: −F_y w (fs is −F_y); rolling: R u
-        e_slip = e_lat = e_roll = 0.0
-        om_new: list[float] = []
-        om_mid: list[float] = []
-        wpos: list[float] = []
-        wall: list[float] = []
-        for (d_om, fl, fs, roll, rad), (uvx, uvy, ur, wvx, wvy, wr), om, t, wp, wa in zip(
-                st2, self._uw_c, self._om, torque, self._wheel_pos, self._wheel_all,
-                strict=True):
-            om_m = om + 0.5 * d_om
-            om_new.append(om + d_om)
-            om_mid.append(om_m)
-            u_m = vx_m * uvx + vy_m * uvy + r_m * ur
-            e_slip += fl * (rad * om_m - u_m)
-            e_lat += fs * (vx_m * wvx + vy_m * wvy + r_m * wr)
-            e_roll += roll * u_m
-            p_dt = t * om_m * dt
-            wpos.append(wp + p_dt if p_dt > 0.0 else wp)
-            wall.append(wa + p_dt)
-        self._wheel_pos, self._wheel_all = wpos, wall
-        bk = self.books
-        bk.slip_j += e_slip * dt
-        bk.lat_slip_j += e_lat * dt
-        bk.rolling_j += e_roll * dt
-        bk.drag_j += drag * vx_m * dt
-        # suspension: semi-implicit Euler on heave, pitch, roll (G @ R_z = Σ R, Σ R a, Σ R b)
-        ii = self._inv_inertia_dt
-        qd0 += (g0 - self._weight_cos) * ii[0]
-        qd1 += (g1 + self.h * fx) * ii[1]
-        qd2 += (g2 + self.h * fy) * ii[2]
-        self._qq = [q0 + qd0 * dt, q1 + qd1 * dt, q2 + qd2 * dt, qd0, qd1, qd2]
-        # chassis pose along the path
-        self.s_m += vx_m * dt
-        self.elev_m += sin_g * vx_m * dt
-        self.psi += r_m * dt
-        self.y_m += vy_m * dt
-        self.vx, self.vy, self.r = vx_new, vy_new, r_new
-        self.ax, self.ay = ax_body, fy / m
-        self._om = om_new
-        self._om_mid = om_mid
-        self.t_s += dt
-        self.steps += 1
-        self._torque = torque
-        self._st, self._st2 = st, st2
-        self._forces = None
+    @property
+    def s_m(self) -> float:
+        """Path distance, m."""
+        return float(self._cs[pk.C_S])
 
-    def _set_dt(self, dt: float) -> None:
-        self._dt = dt
-        self._inv_inertia_dt = tuple(x * dt for x in self._inv_inertia)
+    @property
+    def elev_m(self) -> float:
+        """Elevation above the start, m."""
+        return float(self._cs[pk.C_ELEV])
+
+    @property
+    def psi(self) -> float:
+        """Heading, rad."""
+        return float(self._cs[pk.C_PSI])
+
+    @property
+    def y_m(self) -> float:
+        """Lateral offset from the path, m."""
+        return float(self._cs[pk.C_Y])
+
+    @property
+    def vx(self) -> float:
+        """Speed at the CG along body x, m/s."""
+        return float(self._cs[pk.C_VX])
+
+    @property
+    def vy(self) -> float:
+        """Lateral speed at the CG (body y), m/s."""
+        return float(self._cs[pk.C_VY])
+
+    @property
+    def r(self) -> float:
+        """Yaw rate, rad/s."""
+        return float(self._cs[pk.C_R])
+
+    @property
+    def ax(self) -> float:
+        """Body-x acceleration of the last step, m/s²."""
+        return float(self._cs[pk.C_AX])
+
+    @property
+    def ay(self) -> float:
+        """Body-y acceleration of the last step, m/s²."""
+        return float(self._cs[pk.C_AY])
+
+    def _row(self, index: int) -> FloatArray:
+        out: FloatArray = self._ws[index].copy()
+        return out
+
+    @property
+    def steps(self) -> int:
+        """Plant steps taken so far."""
+        return int(self._cnt[pk.K_STEPS])
 
     @property
     def omega(self) -> FloatArray:
         """Wheel angular speeds, rad/s (a copy)."""
-        return np.array(self._om)
-
-    @omega.setter
-    def omega(self, value: FloatArray) -> None:
-        self._om = np.asarray(value, dtype=float).tolist()
-
-    @property
-    def omega_list(self) -> list[float]:
-        """The wheel speeds as the plant's own list (rad/s; read only, replaced each step)."""
-        return self._om
-
-    @property
-    def omega_mid_list(self) -> list[float]:
-        """The mid-step wheel speeds of the last step as a list (rad/s; read only)."""
-        return self._om_mid
+        return self._row(pk.S_OM)
 
     @property
     def omega_mid(self) -> FloatArray:
         """Mid-step wheel speeds of the last step, rad/s (a copy)."""
-        return np.array(self._om_mid)
+        return self._row(pk.S_OM_MID)
 
     @property
     def wheel_torque_nm(self) -> FloatArray:
         """Wheel torques of the last step, N·m (a copy)."""
-        return np.array(self._torque, dtype=float)
+        return self._row(pk.S_TQ)
 
     @property
     def q(self) -> FloatArray:
         """Heave (m, up), pitch (rad, nose up), roll (rad, left up) of the chassis."""
-        return np.array(self._qq[:3])
+        return np.array(self._cs[pk.C_Q0:pk.C_Q2 + 1])
 
     @property
     def qd(self) -> FloatArray:
-        return np.array(self._qq[3:])
+        return np.array(self._cs[pk.C_QD0:pk.C_QD2 + 1])
 
     def suspension_state(self) -> tuple[float, float, float, float, float, float]:
         """``q`` then ``qd`` as Python floats."""
-        q0, q1, q2, qd0, qd1, qd2 = self._qq
+        q0, q1, q2, qd0, qd1, qd2 = self._cs[pk.C_Q0:pk.C_QD2 + 1].tolist()
         return q0, q1, q2, qd0, qd1, qd2
 
     @property
     def wheel_pos_j(self) -> FloatArray:
         """Per wheel ∫max(T ω, 0) dt, J (power flowing into the wheel)."""
-        return np.array(self._wheel_pos)
+        return self._row(pk.S_WPOS)
 
     @property
     def wheel_neg_j(self) -> FloatArray:
         """Per wheel ∫min(T ω, 0) dt, J (power flowing back from the wheel, ≤ 0)."""
-        return np.asarray(np.array(self._wheel_all) - np.array(self._wheel_pos), dtype=float)
+        return np.asarray(self._ws[pk.S_WALL] - self._ws[pk.S_WPOS], dtype=float)
 
     @property
     def forces(self) -> WheelForces:
         """Per-wheel tyre quantities of the last step (arrays, built once per step)."""
-        if self._forces is None:
-            st, st2 = self._st, self._st2
-            rad = np.array([x[2] for x in st]) if self._sens != 0.0 else self.r0
+        steps = self.steps
+        if self._forces is None or self._forces_step != steps:
+            ws = self._ws
+            rad = ws[pk.S_RAD].copy() if self._pp[pk.P_SENS] != 0.0 else self.r0
             self._forces = WheelForces(
-                np.array([x[11] for x in st]), np.array([x[1] for x in st2]),
-                -np.array([x[2] for x in st2]), np.array([x[0] for x in st]),
-                np.array([x[1] for x in st]), rad, self._mu)
+                ws[pk.S_SLIP].copy(), ws[pk.S_FL].copy(), -ws[pk.S_FS], ws[pk.S_RZ].copy(),
+                ws[pk.S_ROLL].copy(), rad, ws[pk.S_MU].copy())
+            self._forces_step = steps
         return self._forces
+
+    @property
+    def books(self) -> EnergyBooks:
+        """Where the wheel input energy went since the start, J."""
+        cs = self._cs
+        return EnergyBooks(float(cs[pk.C_E_SLIP]), float(cs[pk.C_E_LAT]),
+                           float(cs[pk.C_E_ROLL]), float(cs[pk.C_E_DRAG]))
 
     # ------------------------------------------------------------------ energy
     def wheel_input_j(self) -> float:
         """Σ∫T_i ω_i dt since the start, J (eq. 6 integrated)."""
-        return float(np.sum(self.wheel_pos_j) + np.sum(self.wheel_neg_j))
+        return float(np.sum(self._ws[pk.S_WALL]))
 
     def kinetic_j(self) -> float:
         """Planar kinetic energy: chassis translation + yaw + wheel spin, J."""
-        return float(0.5 * self.m * (self.vx ** 2 + self.vy ** 2) + 0.5 * self.iz * self.r ** 2
-                     + 0.5 * float(self.j @ (self.omega ** 2)))
+        spin = float(self.j @ (self._ws[pk.S_OM] ** 2))
+        return 0.5 * self.m * (self.vx ** 2 + self.vy ** 2) + 0.5 * self.iz * self.r ** 2 \
+            + 0.5 * spin
+
+    def energy_sums(self, loss_pos: FloatArray, loss_neg: FloatArray
+                    ) -> tuple[float, float, float]:
+        """(wheel input J, branch losses J, kinetic energy J) in one compiled pass: the
+        branch loss is Σ E⁺_i loss_pos_i + Σ E⁻_i loss_neg_i over the wheels' positive and
+        negative energies (what the driveline's branch efficiencies make of them)."""
+        ws = self._ws
+        wheel, branch, spin = _energy_sums(ws[pk.S_WPOS], ws[pk.S_WALL], loss_pos, loss_neg,
+                                           self.j, ws[pk.S_OM])
+        kinetic = 0.5 * self.m * (self.vx ** 2 + self.vy ** 2) + 0.5 * self.iz * self.r ** 2 \
+            + 0.5 * spin
+        return wheel, branch, kinetic
 
     def potential_j(self) -> float:
         """m g h relative to the start, J."""

@@ -11,6 +11,7 @@ driver's foot: the same inverse dynamics on the same state, through the differen
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
@@ -169,20 +170,26 @@ def _controller(sim: Simulation, scenario: Scenario, strategy: str,
 def run(scenario: Scenario, driveline: str = "optimal", *, duration_s: float | None = None,
         controller: str = "pipeline",
         progress: Callable[[float], None] | None = None,
-        wall_clock: Callable[[], float] | None = None) -> RunRecord:
+        wall_clock: Callable[[], float] | None = None,
+        wrap_controller: Callable[[WheelTorqueController], WheelTorqueController] | None = None
+        ) -> RunRecord:
     """Run ``scenario`` closed loop with ``driveline`` (a mechatronic strategy, a key of
     :data:`MECHANICAL_PRESETS`, or ``"standard"`` = the scenario's standard driveline).
 
     ``controller`` = ``"pipeline"`` (the product) or ``"truth"`` (allocator on true state).
     ``progress(fraction)`` is called about once per simulated second; ``wall_clock`` (e.g.
     ``time.perf_counter``) only measures the run's wall time — the loop never reads it.
+    ``wrap_controller`` replaces the mechatronic controller by what it returns for it (a
+    wrapper that times or logs its steps, say).
     """
     dur = scenario.duration_s if duration_s is None else float(duration_s)
     if not (np.isfinite(dur) and dur > 0.0):
         raise InputError(f"duration must be > 0 s, got {dur}")
     if driveline in MECHATRONIC_STRATEGIES:
         sim = Simulation.from_scenario(scenario, "mechatronic")
-        ctrl: WheelTorqueController | None = _controller(sim, scenario, driveline, controller)
+        inner = _controller(sim, scenario, driveline, controller)
+        ctrl: WheelTorqueController | None = inner if wrap_controller is None else \
+            wrap_controller(inner)
         engine = None
     else:
         cfg = scenario.standard_driveline if driveline == "standard" else \
@@ -232,16 +239,20 @@ class CycleRecorder:
     def __init__(self, n_cycles: int, n_wheels: int) -> None:
         self._rec = {k: np.zeros(n_cycles) for k in self.SCALARS}
         self._wheel = {k: np.zeros((n_cycles, n_wheels)) for k in self.WHEEL}
+        self._max_torque: FloatArray | None = None
 
     def record(self, k: int, sim: Simulation, v: VehicleParams, target_speed_mps: float,
                accel_demand_mps2: float) -> None:
         """Row ``k`` from the simulation's state now."""
         tr, e = sim.truth(), sim.energy()
-        resist = float(np.sum(sim.plant.forces.rolling_resistance_n)) + v.mass_kg \
-            * GRAVITY_MPS2 * np.sin(tr.grade_rad) + sim.plant.drag_k * tr.speed_mps \
+        if self._max_torque is None:
+            self._max_torque = np.where(v.driven, v.max_torque_nm, 0.0)
+        resist = float(sim.plant.forces.rolling_resistance_n.sum()) + v.mass_kg \
+            * GRAVITY_MPS2 * math.sin(tr.grade_rad) + sim.plant.drag_k * tr.speed_mps \
             * abs(tr.speed_mps)
-        mob = mobility_indices(resist, tr.normal_load_n, tr.friction,
-                               np.where(v.driven, v.max_torque_nm, 0.0), tr.rolling_radius_m)
+        mob = mobility_indices(resist, tr.normal_load_n, tr.friction, self._max_torque,
+                               tr.rolling_radius_m)
+        rec, wheel = self._rec, self._wheel
         for key, val in (("t", tr.t_s), ("v", tr.speed_mps), ("vt", target_speed_mps),
                          ("ad", accel_demand_mps2), ("r", tr.yaw_rate_radps),
                          ("s", tr.distance_m), ("px", mob.p_x), ("pmu", mob.p_mu),
@@ -250,11 +261,11 @@ class CycleRecorder:
                          ("sl", e.slip_loss_j + e.lateral_slip_loss_j),
                          ("rl", e.rolling_loss_j), ("dr", e.drag_loss_j), ("ke", e.kinetic_j),
                          ("pe", e.potential_j)):
-            self._rec[key][k] = val
+            rec[key][k] = val
         for key, arr in (("T", tr.wheel_torque_nm), ("w", tr.wheel_speed_radps),
                          ("slip", tr.slip), ("fx", tr.force_long_n), ("rz", tr.normal_load_n),
                          ("mu", tr.friction)):
-            self._wheel[key][k] = arr
+            wheel[key][k] = arr
 
     def run_record(self, scenario: str, label: str, n_done: int, final: EnergyLedger,
                    wall_time_s: float) -> RunRecord:

@@ -9,6 +9,7 @@ give the true state and the energy books.  Nothing here reads a clock.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +18,7 @@ from ..core.terrain import TerrainSpec
 from ..core.types import SensorFrame
 from ..core.vehicle import FloatArray, VehicleParams
 from ..errors import InputError
-from .driveline import MechanicalConfig, MechanicalDriveline, MechatronicDriveline, branch_loss_j
+from .driveline import MechanicalConfig, MechanicalDriveline, MechatronicDriveline
 from .plant import Plant, PlantOptions
 from .scenario import Scenario
 from .sensors import SensorModel, SensorSettings, TruthState
@@ -92,6 +93,11 @@ class Simulation:
                              f"{driveline!r}")
         self.sensors = SensorModel(vehicle.n_wheels, sensors, seed=seed + 7919)
         self._steer_axle = self._steer_geometry()
+        self._steer_angle = 0.0
+        # branch losses per J of positive / negative (≤ 0) wheel energy (eq. 9, 14): a branch
+        # passes η⁺ of the power to its wheel and returns η⁻ of what its wheel drives back
+        self._loss_pos = np.asarray(1.0 / vehicle.efficiency_positive - 1.0, dtype=float)
+        self._loss_neg = np.asarray(-(1.0 - vehicle.efficiency_negative), dtype=float)
         self._truth: TruthState | None = None
         self._truth_key: tuple[int, float] = (-1, 0.0)
 
@@ -133,27 +139,20 @@ class Simulation:
 
     def set_steer(self, axle1_angle_rad: float) -> None:
         """Road-wheel angle of axle 1 (left +); the other steered axles follow."""
-        if not np.isfinite(axle1_angle_rad):
+        angle = float(axle1_angle_rad)
+        if not math.isfinite(angle):
             raise InputError("steer angle must be finite")
-        self.plant.set_steer(self._steer_axle * float(axle1_angle_rad))
+        if angle != self._steer_angle:  # the driver mostly holds the wheel still
+            self._steer_angle = angle
+            self.plant.set_steer(self._steer_axle * angle)
 
     def _run(self, dt_s: float) -> SensorFrame:
-        if not (np.isfinite(dt_s) and dt_s > 0.0):
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
             raise InputError(f"dt_s must be finite and > 0, got {dt_s}")
         n_steps = max(1, round(dt_s / self.plant_dt_s))
         dt = dt_s / n_steps
-        plant = self.plant
-        mt = self.mechatronic
-        if mt is not None:
-            # lists of floats end to end, and book() is empty for this driveline
-            for _ in range(n_steps):
-                plant.step_list(mt.torque_list(plant.omega_list, dt), dt)
-        else:
-            dl = self.mechanical
-            assert dl is not None
-            for _ in range(n_steps):
-                plant.step_list(dl.torque_list(plant.omega_list, dt), dt)
-                dl.book_list(plant.omega_mid_list, dt)
+        self._dl.prepare(dt)
+        self.plant.advance(n_steps, dt, self._dl.arrays)
         return self.sensors.measure(self.truth())
 
     def advance(self, torque_nm: FloatArray, dt_s: float) -> SensorFrame:
@@ -196,25 +195,24 @@ class Simulation:
             pitch_rad=-pitch, roll_rad=roll,
             pitch_rate_radps=-pitch_rate, roll_rate_radps=roll_rate,
             grade_rad=p.terrain.grade_rad(p.s_m), distance_m=p.s_m,
-            wheel_speed_radps=p.omega.copy(), wheel_torque_nm=np.array(p.wheel_torque_nm),
+            wheel_speed_radps=p.omega, wheel_torque_nm=p.wheel_torque_nm,
             slip=f.slip, force_long_n=f.force_long_n, normal_load_n=f.normal_load_n,
-            friction=f.friction, rolling_radius_m=np.array(f.radius_m),
+            friction=f.friction, rolling_radius_m=f.radius_m.copy(),
             suspension_deflection_m=(f.normal_load_n - p.static_load_n) / p.k,
         )
 
     def energy(self) -> EnergyLedger:
+        """The energy books now (see :class:`EnergyLedger`)."""
         p = self.plant
         b = p.books
-        branch = branch_loss_j(self.vehicle, p.wheel_pos_j, p.wheel_neg_j)
+        wheel, branch, kinetic = p.energy_sums(self._loss_pos, self._loss_neg)
         internal = self.mechanical.books.internal_j if self.mechanical is not None else 0.0
-        wheel = p.wheel_input_j()
         return EnergyLedger(
             source_j=wheel + branch + internal, wheel_input_j=wheel,
             driveline_branch_loss_j=branch, driveline_internal_j=internal,
             slip_loss_j=b.slip_j, lateral_slip_loss_j=b.lat_slip_j, rolling_loss_j=b.rolling_j,
-            drag_loss_j=b.drag_j, kinetic_j=p.kinetic_j() - self._ke0, potential_j=p.potential_j(),
-            wheel_positive_j=p.wheel_pos_j.copy(), wheel_negative_j=p.wheel_neg_j.copy(),
-            distance_m=p.s_m)
+            drag_loss_j=b.drag_j, kinetic_j=kinetic - self._ke0, potential_j=p.potential_j(),
+            wheel_positive_j=p.wheel_pos_j, wheel_negative_j=p.wheel_neg_j, distance_m=p.s_m)
 
 
 def make_path_terrain(segments: tuple[TerrainSegment, ...], n_wheels: int, seed: int,

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from ..core.terrain import ISO8608_GD_N0_M3, TerrainSpec
 from ..core.vehicle import FloatArray
@@ -65,6 +66,21 @@ class TerrainSample:
     #: road height under the wheel, m, and its slope along the path dz/ds
     road_z_m: FloatArray
     road_slope: FloatArray
+
+
+@dataclass(frozen=True)
+class TerrainTables:
+    """A :class:`PathTerrain` as plain arrays: ``flat`` (grid point · 2 + track, [μ mult,
+    f mult, road z m, dz/ds]) with one extra grid point, ``track`` per wheel (0 left,
+    1 right), segment ``starts`` (m), ``surf`` (segment, wheel, [μ, f, B, C, E]) and the
+    grade profile (distance m, tan θ)."""
+
+    flat: FloatArray
+    track: npt.NDArray[np.int64]
+    starts: FloatArray
+    surf: FloatArray
+    grade_d: FloatArray
+    grade_v: FloatArray
 
 
 def _periodic_field(n_points: int, spacing_m: float, psd: FloatArray,
@@ -154,7 +170,6 @@ class PathTerrain:
         table[:, :, :2] = np.maximum(table[:, :, :2], _MIN_MULTIPLIER)
         self._table = table
         self._track = np.arange(n_wheels) % 2  # left wheels are even (package wheel order)
-        self._track2 = np.concatenate((self._track, self._track))
         # Per segment and wheel: μ, f, B, C, E of the nominal surface.
         self._surf = np.array([[[sf.friction, sf.rolling_resistance, sf.b, sf.c, sf.e]
                                 for sf in sg.spec.surfaces] for sg in segments])
@@ -208,23 +223,14 @@ class PathTerrain:
         rows[:, :2] *= nom[:, :2]
         return rows, np.asarray(nom[:, 2:], dtype=float)
 
-    def fields_pair(self, s_m: FloatArray, ahead_m: FloatArray
-                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """:meth:`fields` at ``s_m`` and the raw rows at ``ahead_m`` (only their road z and
-        slope are meaningful: μ and f are not scaled by the surface), in one lookup."""
-        n = self.n_wheels
-        u = np.mod(np.concatenate((s_m, ahead_m)), self.length_m) * (1.0 / self.grid_m)
-        i0 = u.astype(np.int64)
-        idx = i0 * 2 + self._track2
-        lo = self._flat[idx]
-        both = lo + (self._flat[idx + 2] - lo) * (u - i0)[:, None]
-        rows, ahead = both[:n], both[n:]
-        if self._single:
-            rows *= self._nom_scale
-            return rows, self._shape0, ahead
-        nom = self.nominal(s_m)
-        rows[:, :2] *= nom[:, :2]
-        return rows, np.asarray(nom[:, 2:], dtype=float), ahead
+    def kernel_tables(self) -> TerrainTables:
+        """The arrays the plant's kernel samples (``sim.plant_kernel._sample_terrain``)."""
+        return TerrainTables(
+            flat=np.ascontiguousarray(self._flat), track=self._track.astype(np.int64),
+            starts=np.ascontiguousarray(self._starts, dtype=float),
+            surf=np.ascontiguousarray(self._surf, dtype=float),
+            grade_d=np.ascontiguousarray(self._grade_d, dtype=float),
+            grade_v=np.ascontiguousarray(self._grade_v, dtype=float))
 
     def sample(self, s_m: FloatArray) -> TerrainSample:
         """The terrain under each wheel, whose contact points are at path distances ``s_m``."""
