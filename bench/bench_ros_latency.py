@@ -13,7 +13,14 @@ real DDS and receives ``wheel_power/torque_commands``.  Printed per rate:
 - sustained: commands out / inputs in (≥ 0.98 and in-node p99 ≤ 2 ms counts as sustained);
 - CPU of the suite process (time.process_time / wall, % of one core).
 
+``--ros-layer``: the ROS layer's own CPU per cycle, with ``Pipeline.step`` replaced by a stub
+returning real CycleOutputs (so the figure does not move with the pipeline's cost): the
+wheel_states callback called directly (decode, frame, commands, status at 50 Hz of a 100 Hz
+cycle, diagnostics, monitor), and the same fed by an in-process publisher through DDS and
+the executor at 500 Hz (adds rmw take, executor dispatch and the publisher's own send).
+
     .venv/bin/python bench/bench_ros_latency.py [--quick] [--rates 100 200 500 1000]
+    .venv/bin/python bench/bench_ros_latency.py --ros-layer
 
 The machine is shared (2 cores): figures are noisy; run it on an idle machine to quote them.
 """
@@ -208,12 +215,84 @@ def pipeline_alone(n: int = 300) -> dict[str, float]:
     return _stats_ms(times)
 
 
+def ros_layer(n: int = 3000, rate_hz: float = 500.0, duration_s: float = 4.0
+              ) -> dict[str, float]:
+    """CPU µs per cycle of the ROS layer alone (see the module docstring)."""
+    import dataclasses
+
+    import rclpy
+    from rclpy.parameter import Parameter
+    from ros_harness import RosHarness  # type: ignore[import-not-found]
+    from sensor_msgs.msg import JointState
+
+    from wheel_power_manager.ros import topics
+    from wheel_power_manager.ros.composed import build_suite
+    from wheel_power_manager.ros.qos import sensor_qos
+
+    h = RosHarness(isolated=True)
+    suite = build_suite(context=h.context,
+                        parameter_overrides=[Parameter("control_rate_hz", value=100.0)])
+    h.add(*suite.nodes)
+    assert h.run(suite.start)
+    m = suite.manager
+    control, inputs = m.control, m.inputs
+    assert control is not None and inputs is not None and m.params is not None
+    joints = list(m.params.vehicle.joint_names)
+
+    def wheels(t: float) -> JointState:
+        msg = JointState(name=joints, velocity=[SPEED_RADPS] * len(joints))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(t), int((t % 1.0) * 1e9)
+        return msg
+
+    for i in range(20):  # real outputs from the real pipeline
+        h.run(lambda i=i: inputs._wheel_cb(wheels(1000.0 + 0.01 * i)))
+    base = control.last_output
+    assert base is not None
+    # 10 ms apart: the status topics go out every second cycle, as at 100 Hz
+    outs = [dataclasses.replace(base, t_s=base.t_s + 0.01 * (i + 1)) for i in range(n)]
+    k = [0]
+
+    def stub(t_s: float, frame: Any, demand: Any) -> Any:
+        k[0] += 1
+        return outs[k[0] % n]
+
+    control.pipeline.step = stub  # type: ignore[method-assign]
+    msgs = [wheels(2000.0 + 0.01 * i) for i in range(n)]
+
+    def direct() -> float:
+        c0 = time.process_time()
+        for msg in msgs:
+            inputs._wheel_cb(msg)
+        return (time.process_time() - c0) / n * 1e6
+
+    direct_us = min(h.run(direct, timeout_s=120.0) for _ in range(3))
+    node = rclpy.create_node("ros_layer_feed", context=h.context)
+    h.nodes.append(node)  # destroyed by h.close(); publishes only, so not spun
+    pub = node.create_publisher(JointState, topics.WHEEL_STATES, sensor_qos())
+    time.sleep(0.5)  # local match
+    cycles0, c0, w0 = control.cycles, time.process_time(), time.perf_counter()
+    t_next, i = w0, 0
+    while time.perf_counter() - w0 < duration_s:
+        pub.publish(wheels(3000.0 + i / rate_hz))
+        i += 1
+        t_next += 1.0 / rate_hz
+        time.sleep(max(0.0, t_next - time.perf_counter()))
+    time.sleep(0.05)
+    cycles = control.cycles - cycles0
+    cpu_s = time.process_time() - c0
+    h.close()
+    return {"direct_us": direct_us, "executor_us": cpu_s / max(cycles, 1) * 1e6,
+            "sent": float(i), "cycles": float(cycles)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="short runs (make bench)")
     ap.add_argument("--rates", type=float, nargs="+", default=[100.0, 200.0, 500.0, 1000.0])
     ap.add_argument("--duration", type=float, default=None)
     ap.add_argument("--warmup", type=float, default=0.5)
+    ap.add_argument("--ros-layer", action="store_true",
+                    help="the ROS layer's CPU per cycle (Pipeline.step stubbed)")
     ap.add_argument("--probe", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--rate", type=float, default=100.0, help=argparse.SUPPRESS)
     ap.add_argument("--domain", type=int, default=None, help=argparse.SUPPRESS)
@@ -222,6 +301,15 @@ def main() -> int:
         global DOMAIN_ID
         DOMAIN_ID = a.domain if a.domain is not None else DOMAIN_ID
         return probe_main(a.rate, a.duration, a.warmup)
+    if a.ros_layer:
+        sys.path.insert(0, str(REPO / "test"))
+        layer = ros_layer()
+        print(f"ROS layer CPU per cycle (Pipeline.step stubbed, load average "
+              f"{os.getloadavg()[0]:.1f}): callback called directly "
+              f"{layer['direct_us']:.0f} µs; through DDS + executor at 500 Hz "
+              f"{layer['executor_us']:.0f} µs ({layer['cycles']:.0f} cycles of "
+              f"{layer['sent']:.0f} sent, the sender's publish included)")
+        return 0
     duration = a.duration if a.duration is not None else (3.0 if a.quick else 10.0)
     print(f"bench_ros_latency: composed suite, 8 wheels (man_10t_8x8), {duration:.0f} s per "
           f"rate, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")

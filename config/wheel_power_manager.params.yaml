@@ -16,7 +16,7 @@
     stale_wheel_periods: 5.0        # wheel states older than 5 periods -> ramp to zero
     stale_demand_s: 0.5             # a demand older than 0.5 s -> ramp to zero
     status_rate_hz: 50.0            # estimates / allocation / efficiency topics
-    diagnostics_rate_hz: 2.0        # /diagnostics (level changes go out at once)
+    diagnostics_rate_hz: 1.0        # /diagnostics (level changes go out at once)
     ignore_unknown_joints: false    # true when wheel_states also carries steering joints
     frame_id: base_link
     autostart: true                 # configure + activate at start-up

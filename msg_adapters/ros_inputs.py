@@ -54,13 +54,15 @@ def header_time_s(msg: Any) -> float | None:
 
 
 def _finite_vector(values: Any, what: str, bound: float) -> FloatArray:
-    arr = np.asarray(values, dtype=float).reshape(-1)
-    bad = ~np.isfinite(arr)
-    if np.any(bad):
-        raise InputError(f"{what}: non-finite value at index {int(np.flatnonzero(bad)[0])}")
-    over = np.abs(arr) > bound
-    if np.any(over):
-        i = int(np.flatnonzero(over)[0])
+    """A float64 copy of ``values`` (never a view of the message's buffer)."""
+    arr = np.array(values, dtype=np.float64).reshape(-1)
+    # One check for both faults (a NaN fails the comparison too); the reason only when bad.
+    if arr.size and not np.abs(arr).max() <= bound:
+        bad = ~np.isfinite(arr)
+        if np.any(bad):
+            raise InputError(f"{what}: non-finite value at index "
+                             f"{int(np.flatnonzero(bad)[0])}")
+        i = int(np.flatnonzero(np.abs(arr) > bound)[0])
         raise InputError(f"{what}[{i}] = {arr[i]:g} beyond the sanity bound {bound:g}")
     return arr
 
@@ -110,7 +112,8 @@ class JointStateDecoder:
         self.ignore_unknown_joints = ignore_unknown_joints
         self.max_speed_radps = max_speed_radps
         self._index = {name: i for i, name in enumerate(self.joint_names)}
-        # Publishers send the same name list every time: cache the permutation for it.
+        # Publishers send the same name list every time: cache the permutation for it
+        # (None when it is the wheel order itself: no reindexing then).
         self._cached_names: tuple[str, ...] | None = None
         self._cached_sel: IndexArray | None = None
 
@@ -118,10 +121,12 @@ class JointStateDecoder:
     def n_wheels(self) -> int:
         return len(self.joint_names)
 
-    def _selection(self, names: tuple[str, ...]) -> IndexArray:
-        """Index into the message arrays for each wheel, in wheel order."""
-        if names == self._cached_names and self._cached_sel is not None:
+    def _selection(self, names: tuple[str, ...]) -> IndexArray | None:
+        """Index into the message arrays for each wheel, in wheel order (None: the message
+        is in wheel order already)."""
+        if names == self._cached_names:
             return self._cached_sel
+        names = tuple(str(n) for n in names)
         if len(set(names)) != len(names):
             raise InputError(f"joint names repeat: {list(names)}")
         unknown = [n for n in names if n not in self._index]
@@ -133,17 +138,19 @@ class JointStateDecoder:
         if missing:
             raise InputError(f"wheel joints missing from the message: {missing}")
         pos = {n: i for i, n in enumerate(names)}
-        sel = np.array([pos[n] for n in self.joint_names], dtype=np.intp)
+        sel: IndexArray | None = np.array([pos[n] for n in self.joint_names], dtype=np.intp)
+        if names == self.joint_names:
+            sel = None
         self._cached_names, self._cached_sel = names, sel
         return sel
 
     def decode(self, msg: Any) -> WheelReading:
-        names = tuple(str(n) for n in msg.name)
+        names = tuple(msg.name)
         sel = self._selection(names)
         velocity = msg.velocity
         if len(velocity) != len(names):
             raise InputError(f"velocity has {len(velocity)} values for {len(names)} names")
-        speed = _finite_vector(velocity, "velocity", self.max_speed_radps)[sel]
+        speed = _finite_vector(velocity, "velocity", self.max_speed_radps)
         effort = msg.effort
         if len(effort) == 0:
             torque = np.full(self.n_wheels, np.nan)
@@ -151,7 +158,9 @@ class JointStateDecoder:
             raise InputError(f"effort has {len(effort)} values for {len(names)} names "
                              "(leave it empty when torque is not measured)")
         else:
-            torque = _finite_vector(effort, "effort", MAX_WHEEL_TORQUE_NM)[sel]
+            torque = _finite_vector(effort, "effort", MAX_WHEEL_TORQUE_NM)
+        if sel is not None:
+            speed, torque = speed[sel], (torque[sel] if len(effort) else torque)
         return WheelReading(stamp_s=header_time_s(msg), speed_radps=speed, torque_nm=torque)
 
 

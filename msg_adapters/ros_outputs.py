@@ -5,6 +5,11 @@ Labelled arrays use std_msgs/Float64MultiArray: each ``MultiArrayDimension.label
 comma-separated list of what the entries along that dimension are (wheel names, quantity
 names), so a message is self-describing without a custom message package (none can be built
 here).  doc/ros.md gives every layout.
+
+Encoders build a fresh message per call, or with ``reuse=True`` fill and return one message
+they own (valid until their next call).  rclpy converts and serializes a message inside
+``publish()``, so a publisher can reuse one: building an rclpy message costs as much as
+publishing it (15-30 µs for these types), and the control node publishes every cycle.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistWithCovarianceStamped
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, MultiArrayLayout
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from wheel_power_manager.core.efficiency import MobilityIndices, PowerBalance
 from wheel_power_manager.core.types import AllocationResult, Estimate
@@ -57,11 +62,18 @@ class DiagnosticLike(Protocol):
 def time_msg(t_s: float) -> Time:
     """Seconds → builtin_interfaces/Time (floor, so negative times stay well-formed; a
     non-finite time — a clock already shut down — becomes zero, "unset")."""
+    return set_stamp(Time(), t_s)
+
+
+def set_stamp(stamp: Time, t_s: float) -> Time:
+    """Write ``t_s`` into ``stamp`` in place (as :func:`time_msg`) and return it."""
     if not math.isfinite(t_s):
-        return Time(sec=0, nanosec=0)
+        stamp.sec, stamp.nanosec = 0, 0
+        return stamp
     sec = math.floor(t_s)
-    nsec = min(round((t_s - sec) * 1e9), 999_999_999)
-    return Time(sec=int(sec), nanosec=nsec)
+    stamp.sec = int(sec)
+    stamp.nanosec = min(round((t_s - sec) * 1e9), 999_999_999)
+    return stamp
 
 
 def _doubles(values: Any) -> array.array[float]:
@@ -107,24 +119,38 @@ class TorqueCommandEncoder:
         self.wheel_names = tuple(wheel_names)
         self.joint_names = list(joint_names)
         self._layout = vector_layout(self.wheel_names)
+        self._array = Float64MultiArray(layout=self._layout)
+        self._joint = JointState(name=self.joint_names)
 
-    def array_msg(self, torque_nm: FloatArray) -> Float64MultiArray:
+    def array_msg(self, torque_nm: FloatArray, *, reuse: bool = False) -> Float64MultiArray:
         self._check(torque_nm)
-        return Float64MultiArray(layout=self._layout, data=_doubles(torque_nm))
+        msg = self._array if reuse else Float64MultiArray(layout=self._layout)
+        msg.data = _doubles(torque_nm)
+        return msg
 
-    def joint_state_msg(self, torque_nm: FloatArray, t_s: float) -> JointState:
+    def joint_state_msg(self, torque_nm: FloatArray, t_s: float, *, reuse: bool = False
+                        ) -> JointState:
         self._check(torque_nm)
-        msg = JointState()
-        msg.header.stamp = time_msg(t_s)
-        msg.name = self.joint_names
+        msg = self._joint if reuse else JointState(name=self.joint_names)
+        set_stamp(msg.header.stamp, t_s)
         msg.effort = _doubles(torque_nm)
         return msg
+
+    def messages(self, torque_nm: FloatArray, t_s: float
+                 ) -> tuple[Float64MultiArray, JointState]:
+        """Both command messages, reused (one check, one conversion: the per-cycle path)."""
+        self._check(torque_nm)
+        data = _doubles(torque_nm)
+        self._array.data = data
+        set_stamp(self._joint.header.stamp, t_s)
+        self._joint.effort = data
+        return self._array, self._joint
 
     def _check(self, torque_nm: FloatArray) -> None:
         if torque_nm.shape != (len(self.wheel_names),):
             raise InputError(f"torque vector has shape {torque_nm.shape}, "
                              f"expected ({len(self.wheel_names)},)")
-        if not np.all(np.isfinite(torque_nm)):
+        if not np.isfinite(torque_nm).all():
             # The gate guarantees finiteness; publishing NaN would reach the drives.
             raise InputError("refusing to publish a non-finite torque command")
 
@@ -159,15 +185,24 @@ class EstimateCodec:
         self.wheel_names = tuple(wheel_names)
         self._layout = table_layout(ESTIMATE_WHEEL_ROWS, self.wheel_names,
                                     data_offset=len(ESTIMATE_SCALARS))
+        k, n = len(ESTIMATE_SCALARS), len(self.wheel_names)
+        self._buf = np.empty(k + len(ESTIMATE_WHEEL_ROWS) * n)
+        # row views of the table part, in ESTIMATE_WHEEL_ROWS order
+        self._rows = self._buf[k:].reshape(len(ESTIMATE_WHEEL_ROWS), n)
+        self._msg = Float64MultiArray(layout=self._layout)
 
-    def encode(self, e: Estimate) -> Float64MultiArray:
-        scalars = np.array([e.t_s, e.speed_mps, e.speed_var, e.accel_mps2, e.accel_var,
-                            e.yaw_rate_radps, e.grade_rad])
-        table = np.stack([e.slip, e.slip_var, e.normal_load_n, e.normal_load_var,
-                          e.rolling_radius_m, e.friction_utilisation, e.friction_peak,
-                          e.friction_peak_var, e.wheel_valid.astype(float)])
-        return Float64MultiArray(layout=self._layout,
-                                 data=_doubles(np.concatenate([scalars, table.ravel()])))
+    def encode(self, e: Estimate, *, reuse: bool = False) -> Float64MultiArray:
+        buf, rows = self._buf, self._rows
+        buf[:len(ESTIMATE_SCALARS)] = (e.t_s, e.speed_mps, e.speed_var, e.accel_mps2,
+                                       e.accel_var, e.yaw_rate_radps, e.grade_rad)
+        for row, values in zip(rows, (e.slip, e.slip_var, e.normal_load_n, e.normal_load_var,
+                                      e.rolling_radius_m, e.friction_utilisation,
+                                      e.friction_peak, e.friction_peak_var, e.wheel_valid),
+                               strict=True):
+            row[:] = values  # wheel_valid: bool → 1.0 / 0.0
+        msg = self._msg if reuse else Float64MultiArray(layout=self._layout)
+        msg.data = _doubles(buf)
+        return msg
 
     def decode(self, msg: Any) -> Estimate:
         n = len(self.wheel_names)
@@ -194,17 +229,20 @@ class EstimateCodec:
                         friction_peak_var=t[7].copy(), wheel_valid=t[8] > 0.5)
 
 
-def velocity_msg(e: Estimate, frame_id: str = "base_link") -> TwistWithCovarianceStamped:
+def velocity_msg(e: Estimate, frame_id: str = "base_link",
+                 out: TwistWithCovarianceStamped | None = None) -> TwistWithCovarianceStamped:
     """The estimated vehicle speed (linear.x, m/s) and yaw rate (angular.z, rad/s) with the
-    speed variance in covariance[0]; unestimated entries have variance −1."""
-    msg = TwistWithCovarianceStamped()
-    msg.header = Header(stamp=time_msg(e.t_s), frame_id=frame_id)
+    speed variance in covariance[0]; unestimated entries have variance −1.  ``out``: a
+    message to fill (reused by a publisher) instead of a new one."""
+    msg = out if out is not None else TwistWithCovarianceStamped()
+    set_stamp(msg.header.stamp, e.t_s)
+    msg.header.frame_id = frame_id
     msg.twist.twist.linear.x = float(e.speed_mps)
     msg.twist.twist.angular.z = float(e.yaw_rate_radps)
-    cov = np.full(36, 0.0)
+    cov = msg.twist.covariance  # a float64[36] numpy array owned by the message
+    cov[:] = 0.0
     cov[0] = e.speed_var if math.isfinite(e.speed_var) else -1.0
     cov[35] = -1.0
-    msg.twist.covariance = cov
     return msg
 
 
@@ -212,6 +250,12 @@ def velocity_msg(e: Estimate, frame_id: str = "base_link") -> TwistWithCovarianc
 
 
 _ALLOCATION_LEVEL = {"optimal": 0, "baseline": 0, "saturated": 1, "fallback": 1}
+_ALLOCATION_NAME = "wheel_power: allocation"
+#: the key/values of ``wheel_power/allocation/status``, in order
+ALLOCATION_KEYS = ("strategy", "status", "total_force_n", "unallocated_force_n",
+                   "yaw_moment_nm", "unallocated_yaw_moment_nm", "saturated_wheels",
+                   "solve_time_us", "iterations", "slip_loss_w", "driveline_loss_w", "p_x",
+                   "p_mu")
 
 
 class AllocationEncoder:
@@ -222,55 +266,70 @@ class AllocationEncoder:
     def __init__(self, wheel_names: Sequence[str]) -> None:
         self.wheel_names = tuple(wheel_names)
         self._layout = table_layout(ALLOCATION_WHEEL_ROWS, self.wheel_names)
+        self._buf = np.empty((len(ALLOCATION_WHEEL_ROWS), len(self.wheel_names)))
+        self._wheels = Float64MultiArray(layout=self._layout)
+        self._status = DiagnosticStatus(name=_ALLOCATION_NAME, hardware_id="",
+                                        values=[KeyValue(key=k) for k in ALLOCATION_KEYS])
 
-    def wheels_msg(self, r: AllocationResult) -> Float64MultiArray:
-        table = np.stack([r.torque_nm, r.force_n, r.slip, r.saturated.astype(float)])
-        return Float64MultiArray(layout=self._layout, data=_doubles(table.ravel()))
+    def wheels_msg(self, r: AllocationResult, *, reuse: bool = False) -> Float64MultiArray:
+        buf = self._buf
+        buf[0], buf[1], buf[2], buf[3] = r.torque_nm, r.force_n, r.slip, r.saturated
+        msg = self._wheels if reuse else Float64MultiArray(layout=self._layout)
+        msg.data = _doubles(buf)
+        return msg
 
-    def status_msg(self, r: AllocationResult, strategy: str) -> DiagnosticStatus:
+    def status_msg(self, r: AllocationResult, strategy: str, *, reuse: bool = False
+                   ) -> DiagnosticStatus:
         sat = [n for n, s in zip(self.wheel_names, r.saturated, strict=True) if s]
         level = _ALLOCATION_LEVEL.get(str(r.status), 2)
-        pairs = (("strategy", strategy), ("status", str(r.status)),
-                 ("total_force_n", f"{r.total_force_n:.1f}"),
-                 ("unallocated_force_n", f"{r.unallocated_force_n:.1f}"),
-                 ("yaw_moment_nm", f"{r.yaw_moment_nm:.1f}"),
-                 ("unallocated_yaw_moment_nm", f"{r.unallocated_yaw_moment_nm:.1f}"),
-                 ("saturated_wheels", ",".join(sat)),
-                 ("solve_time_us", f"{r.solve_time_us:.1f}"),
-                 ("iterations", str(r.iterations)),
-                 ("slip_loss_w", f"{r.slip_loss_w:.1f}"),
-                 ("driveline_loss_w", f"{r.driveline_loss_w:.1f}"),
-                 ("p_x", f"{r.p_x:.4f}"), ("p_mu", f"{r.p_mu:.4f}"))
-        return DiagnosticStatus(level=bytes([level]), name="wheel_power: allocation",
-                                message=f"{r.status}" + (f": {r.message}" if r.message else ""),
-                                hardware_id="", values=[KeyValue(key=k, value=v)
-                                                        for k, v in pairs])
+        values = (strategy, str(r.status), f"{r.total_force_n:.1f}",
+                  f"{r.unallocated_force_n:.1f}", f"{r.yaw_moment_nm:.1f}",
+                  f"{r.unallocated_yaw_moment_nm:.1f}", ",".join(sat),
+                  f"{r.solve_time_us:.1f}", str(r.iterations), f"{r.slip_loss_w:.1f}",
+                  f"{r.driveline_loss_w:.1f}", f"{r.p_x:.4f}", f"{r.p_mu:.4f}")
+        msg = self._status if reuse else DiagnosticStatus(
+            name=_ALLOCATION_NAME, hardware_id="",
+            values=[KeyValue(key=k) for k in ALLOCATION_KEYS])
+        msg.level = bytes([level])
+        msg.message = f"{r.status}" + (f": {r.message}" if r.message else "")
+        for kv, v in zip(msg.values, values, strict=True):
+            kv.value = v
+        return msg
 
 
 # --------------------------------------------------------------------------- monitor
 
 
-def efficiency_msg(b: PowerBalance, consumption_per_km: float) -> Float64MultiArray:
+def efficiency_msg(b: PowerBalance, consumption_per_km: float,
+                   out: Float64MultiArray | None = None) -> Float64MultiArray:
     """EFFICIENCY_FIELDS: efficiencies (1), powers (W), consumption (g/km fuel or Wh/km
-    electric; NaN at standstill)."""
-    vals = [b.slip_efficiency, b.driveline_efficiency, b.running_gear_efficiency,
+    electric; NaN at standstill).  ``out``: a message to fill (see
+    :func:`labelled_vector_msg`)."""
+    vals = (b.slip_efficiency, b.driveline_efficiency, b.running_gear_efficiency,
             b.overall_efficiency, b.wheel_input_w, b.slip_loss_w, b.rolling_loss_w,
             b.driveline_loss_w, b.transmission_loss_w, b.output_w, b.engine_w,
-            consumption_per_km]
-    return Float64MultiArray(layout=vector_layout(EFFICIENCY_FIELDS), data=_doubles(vals))
+            consumption_per_km)
+    return labelled_vector_msg(EFFICIENCY_FIELDS, vals, out)
 
 
-def mobility_msg(m: MobilityIndices) -> Float64MultiArray:
+def mobility_msg(m: MobilityIndices, out: Float64MultiArray | None = None
+                 ) -> Float64MultiArray:
     """MOBILITY_FIELDS: p_x, p_μ (1; ≥ 0 means the vehicle can move), forces N."""
-    vals = [m.p_x, m.p_mu, m.max_traction_n, m.grip_traction_n, m.resistance_n]
-    return Float64MultiArray(layout=vector_layout(MOBILITY_FIELDS), data=_doubles(vals))
+    vals = (m.p_x, m.p_mu, m.max_traction_n, m.grip_traction_n, m.resistance_n)
+    return labelled_vector_msg(MOBILITY_FIELDS, vals, out)
 
 
-def labelled_vector_msg(labels: Sequence[str], values: Iterable[float]) -> Float64MultiArray:
-    vals = list(values)
+def labelled_vector_msg(labels: Sequence[str], values: Iterable[float],
+                        out: Float64MultiArray | None = None) -> Float64MultiArray:
+    """A 1-D labelled vector.  ``out``: a message made by an earlier call with the same
+    labels, filled again (its layout is kept) instead of building a new one."""
+    vals = array.array("d", values)
     if len(vals) != len(labels):
         raise InputError("labels and values differ in length")
-    return Float64MultiArray(layout=vector_layout(labels), data=_doubles(vals))
+    if out is None:
+        return Float64MultiArray(layout=vector_layout(labels), data=vals)
+    out.data = vals
+    return out
 
 
 def labelled_vector_from_msg(msg: Any) -> dict[str, float]:
@@ -301,5 +360,5 @@ def diagnostic_array(diags: Iterable[DiagnosticLike | DiagnosticStatus], t_s: fl
     status = [d if isinstance(d, DiagnosticStatus) else diagnostic_status(d, hardware_id)
               for d in diags]
     msg = DiagnosticArray(status=status)
-    msg.header.stamp = time_msg(t_s)
+    set_stamp(msg.header.stamp, t_s)
     return msg

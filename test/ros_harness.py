@@ -1,8 +1,11 @@
 """Test harness for the ROS tests: a private rclpy context on a per-session DDS domain, an
 executor spinning in a thread, a probe node that publishes inputs and records outputs.
 
-The domain id comes from the pid, so concurrent test sessions on one machine do not hear
-each other; subprocess nodes get it through ROS_DOMAIN_ID.
+The domain id comes from the pid, so concurrent test sessions on one machine usually do not
+hear each other; subprocess nodes get it through ROS_DOMAIN_ID.  A domain id is no isolation
+guarantee (1 + pid % 200 collides, and a killed process's participant stays in the graph for
+Fast DDS's 20 s lease), so tests that need no other process run their harness ``isolated``:
+discovery limited to this process.
 """
 
 from __future__ import annotations
@@ -11,7 +14,7 @@ import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +22,8 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, WrenchStamped
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -58,6 +63,7 @@ class Probe:
         self.joint_names = list(joint_names)
         self.rec = Recorded()
         self._lock = threading.Lock()
+        self._clients: dict[str, Any] = {}
         self.wheel_pub = node.create_publisher(JointState, topics.WHEEL_STATES, sensor_qos())
         self.accel_pub = node.create_publisher(AccelStamped, topics.ACCEL_DEMAND, demand_qos())
         self.wrench_pub = node.create_publisher(WrenchStamped, topics.WRENCH_DEMAND,
@@ -107,6 +113,30 @@ class Probe:
         return [st for _, arr in self.diagnostics() for st in arr.status
                 if name_part in st.name]
 
+    # -- services ----------------------------------------------------------------------------
+    def client(self, srv_type: Any, name: str) -> Any:
+        """One client per probe and service: a fresh client must be matched by DDS discovery
+        again, which on a busy 2-core machine has taken more than 5 s."""
+        if name not in self._clients:
+            self._clients[name] = self.node.create_client(srv_type, name)
+        client = self._clients[name]
+        assert client.wait_for_service(timeout_sec=20.0), f"service {name} not available"
+        return client
+
+    def call(self, srv_type: Any, name: str, request: Any, timeout_s: float = 5.0) -> Any:
+        fut = self.client(srv_type, name).call_async(request)
+        assert wait_for(fut.done, timeout_s), f"no response from {name}"
+        return fut.result()
+
+    def lifecycle_state(self, node: str) -> str:
+        """The node's state label through its public ``get_state`` service."""
+        return str(self.call(GetState, f"{node}/get_state", GetState.Request())
+                   .current_state.label)
+
+    def change_state(self, node: str, transition: int) -> bool:
+        req = ChangeState.Request(transition=Transition(id=transition))
+        return bool(self.call(ChangeState, f"{node}/change_state", req).success)
+
     # -- inputs ------------------------------------------------------------------------------
     def wheels(self, speed_radps: Any, *, names: list[str] | None = None,
                effort: Any = None, stamp_s: float | None = None) -> None:
@@ -141,11 +171,22 @@ class Probe:
 
 
 class RosHarness:
-    """A context, an executor in a thread, and helpers to run code on the executor."""
+    """A context, an executor in a thread, and helpers to run code on the executor.
 
-    def __init__(self) -> None:
+    ``isolated``: the context discovers no participant of another process
+    (``ROS_AUTOMATIC_DISCOVERY_RANGE=OFF``, read by rcl at init), so nodes of the same name
+    elsewhere on the domain cannot answer or hide this test's services.  Why that matters:
+    rmw_fastrtps reports a service available only when the numbers of request readers and
+    reply writers on its topics, counted over the whole domain, are equal; one foreign
+    ``wheel_power_manager`` whose endpoints are half withdrawn (killed while shutting down)
+    keeps them unequal until its participant lease (20 s) expires.  Use it for every test
+    whose nodes all live in this process.
+    """
+
+    def __init__(self, isolated: bool = False) -> None:
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
+        with _discovery_range("OFF" if isolated else None):
+            rclpy.init(context=self.context, domain_id=DOMAIN_ID)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.nodes: list[Node] = []
         self._thread = threading.Thread(target=self._spin, name="ros-test-executor",
@@ -195,6 +236,25 @@ class RosHarness:
             n.destroy_node()
         self.nodes = []
         rclpy.try_shutdown(context=self.context)
+
+
+@contextlib.contextmanager
+def _discovery_range(value: str | None) -> Iterator[None]:
+    """ROS_AUTOMATIC_DISCOVERY_RANGE set to ``value`` for one rclpy.init (None: unchanged);
+    restored afterwards so subprocesses started later are not affected."""
+    if value is None:
+        yield
+        return
+    key = "ROS_AUTOMATIC_DISCOVERY_RANGE"
+    old = os.environ.get(key)
+    os.environ[key] = value
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ[key]
+        else:
+            os.environ[key] = old
 
 
 def wait_for(pred: Callable[[], bool], timeout_s: float = 5.0, period_s: float = 0.01) -> bool:

@@ -27,12 +27,16 @@ from msg_adapters.ros_inputs import (
 from msg_adapters.ros_outputs import (
     ESTIMATE_SCALARS,
     ESTIMATE_WHEEL_ROWS,
+    AllocationEncoder,
     EstimateCodec,
     TorqueCommandEncoder,
     diagnostic_array,
+    efficiency_msg,
     labels_of,
+    mobility_msg,
     time_msg,
     torque_from_array_msg,
+    velocity_msg,
 )
 from wheel_power_manager.config import load_vehicle
 from wheel_power_manager.core.types import Estimate
@@ -216,6 +220,41 @@ def test_torque_command_messages_are_labelled_in_wheel_order() -> None:
     other.layout.dim[0].label = "x,y,z,a,b,c,d,e"
     with pytest.raises(InputError, match="labelled"):
         torque_from_array_msg(other, VEHICLE.wheel_names)
+
+
+def test_reused_messages_serialize_like_fresh_ones() -> None:
+    """A publisher's reused message (``reuse`` / ``out``) equals a freshly built one, also
+    when refilled from a different cycle (message ``==`` compares every field; serialized
+    bytes are not compared, CDR padding is not zero-filled)."""
+    from wheel_power_manager.config import load_surfaces
+    from wheel_power_manager.core.terrain import uniform_terrain
+    from wheel_power_manager.core.types import Demand, SensorFrame
+    from wheel_power_manager.pipeline import Pipeline
+
+    pipe = Pipeline(VEHICLE, uniform_terrain(load_surfaces()["concrete"], VEHICLE.n_wheels))
+    frames = [SensorFrame(t_s=0.01 * k, wheel_speed_radps=np.full(8, 8.0 + 0.01 * k),
+                          wheel_torque_nm=np.full(8, np.nan)) for k in range(1, 4)]
+    outs = [pipe.step(f.t_s, f, Demand(t_s=0.0, accel_x_mps2=0.5)) for f in frames]
+    cmd = TorqueCommandEncoder(VEHICLE.wheel_names, VEHICLE.joint_names)
+    est, alloc = EstimateCodec(VEHICLE.wheel_names), AllocationEncoder(VEHICLE.wheel_names)
+    vel = velocity_msg(outs[0].estimate)
+    eff, mob = efficiency_msg(outs[0].balance, 1.0), mobility_msg(outs[0].mobility)
+    for out in outs:  # refilled every time, compared with fresh messages
+        torque = out.command.torque_nm + 1.0
+        pairs = [(cmd.messages(torque, out.t_s)[0], cmd.array_msg(torque)),
+                 (cmd.messages(torque, out.t_s)[1], cmd.joint_state_msg(torque, out.t_s)),
+                 (est.encode(out.estimate, reuse=True), est.encode(out.estimate)),
+                 (alloc.wheels_msg(out.allocation, reuse=True),
+                  alloc.wheels_msg(out.allocation)),
+                 (alloc.status_msg(out.allocation, "optimal", reuse=True),
+                  alloc.status_msg(out.allocation, "optimal")),
+                 (velocity_msg(out.estimate, out=vel), velocity_msg(out.estimate)),
+                 (efficiency_msg(out.balance, out.consumption_per_km, out=eff),
+                  efficiency_msg(out.balance, out.consumption_per_km)),
+                 (mobility_msg(out.mobility, out=mob), mobility_msg(out.mobility))]
+        for reused, fresh in pairs:
+            assert reused == fresh, type(fresh)
+    assert est.encode(outs[0].estimate, reuse=True) is est.encode(outs[1].estimate, reuse=True)
 
 
 def test_estimate_round_trips_through_its_message() -> None:

@@ -36,7 +36,7 @@ def channel() -> str:
 
 @pytest.fixture
 def ros() -> Iterator[RosHarness]:
-    h = RosHarness()
+    h = RosHarness(isolated=True)
     yield h
     h.close()
     assert not CanBus.open_instances(), "a CAN bus was left open"

@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 import pytest
 from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.parameter import Parameter
 from ros_harness import Probe, RosHarness, drive, wait_for
 from std_srvs.srv import SetBool
@@ -44,7 +43,7 @@ def feed(probe: Probe, duration_s: float, speed_radps: float,
 
 @pytest.fixture
 def ros() -> Iterator[RosHarness]:
-    h = RosHarness()
+    h = RosHarness(isolated=True)
     yield h
     h.close()
 
@@ -148,11 +147,10 @@ def test_stale_demand_ramps_to_zero(ros: RosHarness) -> None:
 
 def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     suite, probe = start(ros)
-    client = _client(probe, SetBool, topics.EMERGENCY_STOP)
+    probe.client(SetBool, topics.EMERGENCY_STOP)  # discovered before the test's timing
     feed(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
-    fut = client.call_async(SetBool.Request(data=True))
-    assert wait_for(fut.done, 5.0) and fut.result().success
+    assert probe.call(SetBool, topics.EMERGENCY_STOP, SetBool.Request(data=True)).success
     t_stop = time.perf_counter()
     feed(probe, 0.4, SPEED_RADPS, accel_mps2=0.5)
     after = [c for t, c in probe.commands() if t > t_stop + 0.1]
@@ -161,8 +159,7 @@ def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     assert estop and estop[-1].level == bytes([2])
     assert any("emergency stop" in st.message for st in probe.statuses("safety_gate"))
     # Cleared: torque comes back (ramping up).
-    fut = client.call_async(SetBool.Request(data=False))
-    assert wait_for(fut.done, 5.0) and fut.result().success
+    assert probe.call(SetBool, topics.EMERGENCY_STOP, SetBool.Request(data=False)).success
     t_clear = time.perf_counter()
     feed(probe, 0.5, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
@@ -170,61 +167,32 @@ def test_emergency_stop_latches_until_cleared(ros: RosHarness) -> None:
     assert suite.manager.pipeline is not None and not suite.manager.pipeline.gate.emergency_stop
 
 
-def _client(probe: Probe, srv_type: Any, name: str) -> Any:
-    """One client per probe and service: a fresh client must be matched by DDS discovery
-    again, which on a busy 2-core machine has taken more than 5 s."""
-    clients: dict[str, Any] = probe.__dict__.setdefault("_service_clients", {})
-    if name not in clients:
-        clients[name] = probe.node.create_client(srv_type, name)
-    client = clients[name]
-    assert client.wait_for_service(timeout_sec=20.0), f"service {name} not available"
-    return client
-
-
-def _lifecycle(probe: Probe, node: str, transition: int) -> bool:
-    client = _client(probe, ChangeState, f"{node}/change_state")
-    fut = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
-    assert wait_for(fut.done, 5.0)
-    return bool(fut.result().success)
-
-
-def _state(probe: Probe, node: str) -> str:
-    client = _client(probe, GetState, f"{node}/get_state")
-    fut = client.call_async(GetState.Request())
-    assert wait_for(fut.done, 5.0)
-    return str(fut.result().current_state.label)
-
-
-# Known flake (2 of 6 fresh-clone CI runs): after configure, the probe's change_state client
-# sometimes stops seeing the server for > 20 s although the node lives on.  Not understood
-# yet; a rerun gets a fresh harness (function-scoped fixture) and has always passed.
-@pytest.mark.flaky(reruns=2, reruns_delay=1)
 def test_lifecycle_transitions_and_zero_torque_on_deactivate(ros: RosHarness) -> None:
     _, probe = start(ros, autostart=False)
     node = "wheel_power_manager"
-    assert _state(probe, node) == "unconfigured"
-    assert _lifecycle(probe, node, Transition.TRANSITION_CONFIGURE)
-    assert _state(probe, node) == "inactive"
+    assert probe.lifecycle_state(node) == "unconfigured"
+    assert probe.change_state(node, Transition.TRANSITION_CONFIGURE)
+    assert probe.lifecycle_state(node) == "inactive"
     discovered(probe)
     feed(probe, 0.2, SPEED_RADPS, accel_mps2=0.5)
     assert not probe.commands(), "an inactive node published commands"
-    assert _lifecycle(probe, node, Transition.TRANSITION_ACTIVATE)
+    assert probe.change_state(node, Transition.TRANSITION_ACTIVATE)
     feed(probe, 0.6, SPEED_RADPS, accel_mps2=0.5)
     assert np.max(np.abs(probe.commands()[-1][1])) > 100.0
-    assert _lifecycle(probe, node, Transition.TRANSITION_DEACTIVATE)
+    assert probe.change_state(node, Transition.TRANSITION_DEACTIVATE)
     assert wait_for(lambda: not np.any(probe.commands()[-1][1]), 2.0), \
         "deactivate did not send zero torque"
     n_before = len(probe.commands())
     feed(probe, 0.2, SPEED_RADPS, accel_mps2=0.5)
     assert len(probe.commands()) == n_before, "commands after deactivate"
-    assert _lifecycle(probe, node, Transition.TRANSITION_CLEANUP)
-    assert _state(probe, node) == "unconfigured"
-    assert _lifecycle(probe, node, Transition.TRANSITION_CONFIGURE)
-    assert _lifecycle(probe, node, Transition.TRANSITION_ACTIVATE)
+    assert probe.change_state(node, Transition.TRANSITION_CLEANUP)
+    assert probe.lifecycle_state(node) == "unconfigured"
+    assert probe.change_state(node, Transition.TRANSITION_CONFIGURE)
+    assert probe.change_state(node, Transition.TRANSITION_ACTIVATE)
     feed(probe, 0.3, SPEED_RADPS, accel_mps2=0.5)
     assert len(probe.commands()) > n_before
-    assert _lifecycle(probe, node, Transition.TRANSITION_ACTIVE_SHUTDOWN)
-    assert _state(probe, node) == "finalized"
+    assert probe.change_state(node, Transition.TRANSITION_ACTIVE_SHUTDOWN)
+    assert probe.lifecycle_state(node) == "finalized"
     assert wait_for(lambda: not np.any(probe.commands()[-1][1]), 2.0)
     assert_safe(probe.commands())
 

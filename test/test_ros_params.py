@@ -9,14 +9,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from lifecycle_msgs.msg import State
 from rclpy.parameter import Parameter
 from ros_harness import RosHarness
 
 from wheel_power_manager.errors import ConfigError
 from wheel_power_manager.ros.manager_node import WheelPowerManagerNode
 from wheel_power_manager.ros.params import PARAMETERS, validate, validate_limits
-from wheel_power_manager.ros.runtime import lifecycle_state
 
 
 def test_defaults_validate_to_the_shipped_truck() -> None:
@@ -63,7 +61,7 @@ def test_runtime_limits_merge_over_the_current_ones() -> None:
 
 @pytest.fixture
 def ros() -> Iterator[RosHarness]:
-    h = RosHarness()
+    h = RosHarness(isolated=True)
     yield h
     h.close()
 
@@ -77,14 +75,15 @@ def _node(ros: RosHarness, **overrides: Any) -> WheelPowerManagerNode:
 
 def test_configure_fails_cleanly_on_a_bad_parameter(ros: RosHarness) -> None:
     node = _node(ros, strategy="fastest")
+    probe = ros.probe(())
     ros.run(node.trigger_configure)
-    assert lifecycle_state(node) == "unconfigured"
-    assert node.pipeline is None
+    assert probe.lifecycle_state(node.get_name()) == "unconfigured"
+    assert node.pipeline is None and not node.configured
     # Fixed, it configures.
     assert ros.run(lambda: node.set_parameters([Parameter("strategy", value="equal_torque")])
                    )[0].successful
     ros.run(node.trigger_configure)
-    assert lifecycle_state(node) == "inactive"
+    assert probe.lifecycle_state(node.get_name()) == "inactive" and node.configured
     assert node.pipeline is not None and node.pipeline.allocator.name == "equal_torque"
 
 
@@ -110,7 +109,7 @@ def test_limits_change_at_run_time_and_are_validated(ros: RosHarness) -> None:
     # ... and accepted once cleaned up.
     ros.run(node.trigger_deactivate)
     ros.run(node.trigger_cleanup)
-    assert node._state_machine.current_state[0] == State.PRIMARY_STATE_UNCONFIGURED
+    assert not node.configured
     res = ros.run(lambda: node.set_parameters([Parameter("vehicle", value="hmmwv_4x4")]))
     assert res[0].successful
     ros.run(node.trigger_configure)

@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import rclpy
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -36,7 +38,7 @@ from . import topics
 from .can_link import CanLink
 from .outputs import DiagnosticsPublisher
 from .params import SuiteParams, declare_parameters, read_parameters, validate
-from .qos import command_qos, sensor_qos
+from .qos import command_qos, publisher_events, sensor_qos, subscription_events
 from .runtime import autostart, clock_s, spin_until_shutdown
 
 WheelConsumer = Callable[[float, WheelReading], None]
@@ -76,13 +78,13 @@ class CanBridgeNode(LifecycleNode):
         self.params = params
         v = params.vehicle
         self._joint_names = list(v.joint_names)
-        self._wheel_pub = self.create_lifecycle_publisher(JointState, topics.WHEEL_STATES,
-                                                          sensor_qos())
-        self._diag = DiagnosticsPublisher(self.create_lifecycle_publisher, self.get_name(),
+        self._wheel_pub = self._create_pub(JointState, topics.WHEEL_STATES, sensor_qos())
+        self._diag = DiagnosticsPublisher(self._create_pub, self.get_name(),
                                           v.name, params.diagnostics_rate_hz)
         if not self.in_process:
             self._subs.append(self.create_subscription(
-                Float64MultiArray, topics.TORQUE_COMMANDS, self._cmd_cb, command_qos()))
+                Float64MultiArray, topics.TORQUE_COMMANDS, self._cmd_cb, command_qos(),
+                event_callbacks=subscription_events()))
         self._bridge_timers = [self.create_timer(period, self._watchdog),
                         self.create_timer(HEARTBEAT_PERIOD_S, self._heartbeat)]
         self.get_logger().info(f"configured: {params.can.interface}:{params.can.channel}, "
@@ -114,6 +116,16 @@ class CanBridgeNode(LifecycleNode):
     def destroy_node(self) -> None:
         self._close()  # zero torque on the bus, whatever state ROS is in
         super().destroy_node()
+
+    @property
+    def configured(self) -> bool:
+        """Inactive or active (the CAN link exists from configure to cleanup/shutdown)."""
+        return self.link is not None
+
+    def _create_pub(self, msg_type: Any, topic: str, qos: QoSProfile) -> Publisher:
+        pub: Publisher = self.create_lifecycle_publisher(msg_type, topic, qos,
+                                                         event_callbacks=publisher_events())
+        return pub
 
     def _zero(self) -> None:
         self.active = False

@@ -85,6 +85,15 @@ class EstimatorNode(LifecycleNode):
         self._teardown()
         return TransitionCallbackReturn.SUCCESS
 
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._teardown()  # back to unconfigured: nothing configured may stay behind
+        return TransitionCallbackReturn.SUCCESS
+
+    @property
+    def configured(self) -> bool:
+        """Inactive or active (the estimator exists from configure to cleanup/shutdown)."""
+        return self.estimator is not None
+
     def _teardown(self) -> None:
         self.active = False
         if self.inputs is not None:

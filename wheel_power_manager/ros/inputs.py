@@ -33,7 +33,7 @@ from ..core.vehicle import FloatArray, VehicleParams
 from ..diagnostics import OK, WARN, Diagnostic
 from ..errors import InputError
 from . import topics
-from .qos import demand_qos, sensor_qos
+from .qos import demand_qos, sensor_qos, subscription_events
 
 #: distinct rejection reasons kept per source between two diagnostics reports
 _MAX_REASONS = 8
@@ -92,22 +92,19 @@ class SensorInputs:
                                          ignore_unknown_joints=ignore_unknown_joints)
         self.order = MonotonicStamps()
         self.state = InputState()
+        self._recent_rejections = 0
         self.enabled = True
         self._subs = []
-        if wheel_topic:
-            self._subs.append(node.create_subscription(
-                JointState, topics.WHEEL_STATES, self._wheel_cb, sensor_qos()))
-        if imu:
-            self._subs.append(node.create_subscription(Imu, topics.IMU, self._imu_cb,
-                                                       sensor_qos()))
-        if odom:
-            self._subs.append(node.create_subscription(Odometry, topics.ODOM, self._odom_cb,
-                                                       sensor_qos()))
-        if demand:
-            self._subs.append(node.create_subscription(
-                AccelStamped, topics.ACCEL_DEMAND, self._accel_cb, demand_qos()))
-            self._subs.append(node.create_subscription(
-                WrenchStamped, topics.WRENCH_DEMAND, self._wrench_cb, demand_qos()))
+        wanted = ((wheel_topic, JointState, topics.WHEEL_STATES, self._wheel_cb, sensor_qos()),
+                  (imu, Imu, topics.IMU, self._imu_cb, sensor_qos()),
+                  (odom, Odometry, topics.ODOM, self._odom_cb, sensor_qos()),
+                  (demand, AccelStamped, topics.ACCEL_DEMAND, self._accel_cb, demand_qos()),
+                  (demand, WrenchStamped, topics.WRENCH_DEMAND, self._wrench_cb,
+                   demand_qos()))
+        for on, msg_type, topic, cb, qos in wanted:
+            if on:
+                self._subs.append(node.create_subscription(
+                    msg_type, topic, cb, qos, event_callbacks=subscription_events()))
 
     def destroy(self) -> None:
         for sub in self._subs:
@@ -124,6 +121,7 @@ class SensorInputs:
         return self.state.stats.setdefault(source, _SourceStats())
 
     def _reject(self, source: str, exc: Exception) -> None:
+        self._recent_rejections += 1
         st = self._stats(source)
         st.rejected += 1
         st.last_reason = str(exc)
@@ -145,10 +143,12 @@ class SensorInputs:
                 ("accepted", str(st.accepted)), ("rejected", str(st.rejected)),
                 ("last_rejection", st.last_reason))))
             st.recent = {}
+        self._recent_rejections = 0
         return out
 
     def has_recent_rejections(self) -> bool:
-        return any(st.recent_rejected for st in self.state.stats.values())
+        """Rejections since the last :meth:`diagnostics` (checked every cycle)."""
+        return self._recent_rejections > 0
 
     # -- wheels ------------------------------------------------------------------------------
     def _wheel_cb(self, msg: JointState) -> None:

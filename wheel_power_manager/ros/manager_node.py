@@ -35,7 +35,8 @@ from .params import (
     read_parameters,
     validate,
 )
-from .runtime import clock_s, is_configured
+from .qos import publisher_events
+from .runtime import clock_s
 
 
 def build_pipeline(p: SuiteParams) -> Pipeline:
@@ -84,7 +85,7 @@ class WheelPowerManagerNode(LifecycleNode):
         self._timer: Timer | None = None
         self._estop = (False, "")
         self._now_s = clock_s(self)
-        self._guard = ParameterGuard(self._apply_limits, lambda: is_configured(self))
+        self._guard = ParameterGuard(self._apply_limits, lambda: self.configured)
         self.add_on_set_parameters_callback(self._guard)
         self._estop_srv = self.create_service(SetBool, topics.EMERGENCY_STOP, self._estop_cb)
 
@@ -154,12 +155,19 @@ class WheelPowerManagerNode(LifecycleNode):
         self._go_safe("node destroyed")
         super().destroy_node()
 
+    @property
+    def configured(self) -> bool:
+        """Inactive or active: configure built the control loop, cleanup/shutdown/error not
+        yet torn it down (rclpy has no public current-state accessor, see runtime)."""
+        return self.control is not None
+
     # -- helpers -----------------------------------------------------------------------------
     def _configure_extra(self, params: SuiteParams) -> None:
         """Hook for the split allocator node."""
 
     def _create_pub(self, msg_type: Any, topic: str, qos: QoSProfile) -> Publisher:
-        pub: Publisher = self.create_lifecycle_publisher(msg_type, topic, qos)
+        pub: Publisher = self.create_lifecycle_publisher(msg_type, topic, qos,
+                                                         event_callbacks=publisher_events())
         return pub
 
     def on_can_wheels(self, t_s: float, reading: WheelReading) -> None:

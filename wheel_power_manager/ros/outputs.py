@@ -3,7 +3,9 @@ efficiency, mobility and /diagnostics, fed from pipeline records.
 
 Commands go out every cycle and first (they are the latency path); status topics at
 ``status_rate_hz``; /diagnostics periodically and at once when any level changes, so every
-safety-gate trip appears with its reason.
+safety-gate trip appears with its reason.  Every publisher fills one message it owns
+(``reuse``): rclpy serializes inside ``publish()``, and building a message costs as much as
+publishing it.
 """
 
 from __future__ import annotations
@@ -19,12 +21,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_adapters.ros_outputs import (
+    EFFICIENCY_FIELDS,
+    MOBILITY_FIELDS,
     AllocationEncoder,
     DiagnosticLike,
     EstimateCodec,
     TorqueCommandEncoder,
     diagnostic_array,
     efficiency_msg,
+    labelled_vector_msg,
     mobility_msg,
     velocity_msg,
 )
@@ -64,8 +69,9 @@ class CommandPublishers:
         self.joint_pub = create(JointState, topics.WHEEL_COMMANDS, command_qos())
 
     def publish(self, cmd: TorqueCommand) -> None:
-        self.array_pub.publish(self.encoder.array_msg(cmd.torque_nm))
-        self.joint_pub.publish(self.encoder.joint_state_msg(cmd.torque_nm, cmd.t_s))
+        array_msg, joint_msg = self.encoder.messages(cmd.torque_nm, cmd.t_s)
+        self.array_pub.publish(array_msg)
+        self.joint_pub.publish(joint_msg)
 
 
 class EstimatePublishers:
@@ -77,10 +83,11 @@ class EstimatePublishers:
         self.frame_id = frame_id
         self.estimate_pub = create(Float64MultiArray, topics.ESTIMATE, status_qos())
         self.velocity_pub = create(TwistWithCovarianceStamped, topics.VELOCITY, status_qos())
+        self._velocity = TwistWithCovarianceStamped()
 
     def publish(self, e: Estimate) -> None:
-        self.estimate_pub.publish(self.codec.encode(e))
-        self.velocity_pub.publish(velocity_msg(e, self.frame_id))
+        self.estimate_pub.publish(self.codec.encode(e, reuse=True))
+        self.velocity_pub.publish(velocity_msg(e, self.frame_id, out=self._velocity))
 
 
 class DiagnosticsPublisher:
@@ -94,15 +101,21 @@ class DiagnosticsPublisher:
         self.rate = RateGate(rate_hz)
         self._levels: dict[str, int] = {}
 
+    def due(self, t_s: float, levels: Iterable[tuple[str, int]], force: bool = False
+            ) -> bool:
+        """Whether a report is due now: a level changed (recorded), ``force``, or the
+        period.  Lets a caller build its diagnostics only when they go out."""
+        changed = False
+        for name, level in levels:
+            if self._levels.get(name) != level:
+                changed = True
+                self._levels[name] = level
+        return changed or force or self.rate.due(t_s)
+
     def publish(self, t_s: float, diags: Iterable[DiagnosticLike],
                 extra: Sequence[DiagnosticStatus] = (), force: bool = False) -> bool:
         items = list(diags)
-        changed = False
-        for d in items:
-            if self._levels.get(d.name) != int(d.level):
-                changed = True
-                self._levels[d.name] = int(d.level)
-        if not (changed or force or self.rate.due(t_s)):
+        if not self.due(t_s, ((d.name, int(d.level)) for d in items), force):
             return False
         msg = diagnostic_array(items, t_s, self.hardware_id)
         for st in msg.status:
@@ -129,6 +142,8 @@ class CyclePublishers:
         self.diagnostics = DiagnosticsPublisher(create, node_name, vehicle.name,
                                                 diagnostics_rate_hz)
         self.status_rate = RateGate(status_rate_hz)
+        self._efficiency = labelled_vector_msg(EFFICIENCY_FIELDS, [0.0] * len(EFFICIENCY_FIELDS))
+        self._mobility = labelled_vector_msg(MOBILITY_FIELDS, [0.0] * len(MOBILITY_FIELDS))
 
     def publish_status(self, out: CycleOutput, force: bool = False) -> bool:
         """Estimate, allocation, efficiency and mobility (rate-limited unless ``force``)."""
@@ -136,8 +151,10 @@ class CyclePublishers:
             return False
         if self.estimates is not None:
             self.estimates.publish(out.estimate)
-        self.status_pub.publish(self.allocation.status_msg(out.allocation, self.strategy))
-        self.wheels_pub.publish(self.allocation.wheels_msg(out.allocation))
-        self.efficiency_pub.publish(efficiency_msg(out.balance, out.consumption_per_km))
-        self.mobility_pub.publish(mobility_msg(out.mobility))
+        self.status_pub.publish(self.allocation.status_msg(out.allocation, self.strategy,
+                                                           reuse=True))
+        self.wheels_pub.publish(self.allocation.wheels_msg(out.allocation, reuse=True))
+        self.efficiency_pub.publish(efficiency_msg(out.balance, out.consumption_per_km,
+                                                   out=self._efficiency))
+        self.mobility_pub.publish(mobility_msg(out.mobility, out=self._mobility))
         return True

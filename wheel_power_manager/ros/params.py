@@ -52,8 +52,8 @@ PARAMETERS: dict[str, _Spec] = {
     "stale_demand_s": _Spec(0.5, "a demand older than this is stale, s"),
     "status_rate_hz": _Spec(50.0, "rate of estimate/allocation/efficiency topics, Hz "
                             "(0 = every cycle); commands always go out every cycle"),
-    "diagnostics_rate_hz": _Spec(2.0, "periodic /diagnostics rate, Hz (level changes are "
-                                 "published at once)"),
+    "diagnostics_rate_hz": _Spec(1.0, "periodic /diagnostics rate, Hz (1 Hz as "
+                                 "diagnostic_updater; level changes are published at once)"),
     "ignore_unknown_joints": _Spec(False, "accept JointState messages naming non-wheel "
                                    "joints (steering...) and ignore those"),
     "frame_id": _Spec("base_link", "frame of the published estimates"),

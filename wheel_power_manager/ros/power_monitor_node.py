@@ -16,6 +16,8 @@ from typing import Any
 import rclpy
 from geometry_msgs.msg import TwistWithCovarianceStamped
 from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
 from rclpy.utilities import try_shutdown
 from std_msgs.msg import Float64MultiArray
 
@@ -27,7 +29,7 @@ from ..pipeline import CycleOutput
 from . import topics
 from .outputs import DiagnosticsPublisher, RateGate
 from .params import PARAMETERS, declare_parameters
-from .qos import status_qos
+from .qos import publisher_events, status_qos, subscription_events
 from .runtime import clock_s, spin_until_shutdown
 from .trip import TRIP_FIELDS, PowerSample, TripMonitor
 
@@ -53,19 +55,25 @@ class PowerMonitorNode(Node):
         self.trip = TripMonitor(vehicle.energy)
         self._now_s = clock_s(self)
         self._rate = RateGate(min(rate, 20.0) if rate > 0.0 else 20.0)
-        self._trip_pub = self.create_publisher(Float64MultiArray, topics.TRIP, status_qos())
-        self._diag = DiagnosticsPublisher(self.create_publisher, node_name, vehicle.name,
+        self._trip_pub = self._create_pub(Float64MultiArray, topics.TRIP, status_qos())
+        self._trip_msg = labelled_vector_msg(TRIP_FIELDS, [0.0] * len(TRIP_FIELDS))
+        self._diag = DiagnosticsPublisher(self._create_pub, node_name, vehicle.name,
                                           diag_rate)
         self._speed_mps = math.nan
         self._mobility: dict[str, float] = {}
         self.rejected = 0
         if not in_process:
-            self.create_subscription(Float64MultiArray, topics.EFFICIENCY, self._eff_cb,
-                                     status_qos())
-            self.create_subscription(Float64MultiArray, topics.MOBILITY, self._mob_cb,
-                                     status_qos())
-            self.create_subscription(TwistWithCovarianceStamped, topics.VELOCITY,
-                                     self._vel_cb, status_qos())
+            for msg_type, topic, cb in ((Float64MultiArray, topics.EFFICIENCY, self._eff_cb),
+                                        (Float64MultiArray, topics.MOBILITY, self._mob_cb),
+                                        (TwistWithCovarianceStamped, topics.VELOCITY,
+                                         self._vel_cb)):
+                self.create_subscription(msg_type, topic, cb, status_qos(),
+                                         event_callbacks=subscription_events())
+
+    def _create_pub(self, msg_type: Any, topic: str, qos: QoSProfile) -> Publisher:
+        pub: Publisher = self.create_publisher(msg_type, topic, qos,
+                                               event_callbacks=publisher_events())
+        return pub
 
     # -- in-process feed ---------------------------------------------------------------------
     def on_cycle(self, out: CycleOutput) -> None:
@@ -103,8 +111,10 @@ class PowerMonitorNode(Node):
     def _update(self, s: PowerSample) -> None:
         self.trip.update(s)
         if self._rate.due(s.t_s):
-            self._trip_pub.publish(labelled_vector_msg(TRIP_FIELDS, self.trip.values()))
-        self._diag.publish(s.t_s, self.trip.diagnostics())
+            self._trip_pub.publish(labelled_vector_msg(TRIP_FIELDS, self.trip.values(),
+                                                       out=self._trip_msg))
+        if self._diag.due(s.t_s, self.trip.levels()):
+            self._diag.publish(s.t_s, self.trip.diagnostics(), force=True)
 
 
 def main(args: list[str] | None = None) -> int:

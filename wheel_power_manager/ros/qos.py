@@ -9,10 +9,18 @@
   ros2_control's controller (reliable by default) matches.
 - Status (estimates, allocation, efficiency, mobility): reliable, keep last 10.
 - /diagnostics: reliable, keep last 10 (what diagnostic_aggregator expects).
+
+Event callbacks: the suite's own publishers and subscriptions get no QoS event handlers.
+rclpy's default adds a logging handler for incompatible QoS (and type) to every endpoint,
+and each one is a waitable the executor re-adds to its wait set on every wake-up: 36 of
+the composed process's 62 entities, a third of its per-message executor cost.  A QoS
+mismatch is still logged by the peer's endpoint (its default handler), and shows in
+``wheel_power/*`` counts going to zero.
 """
 
 from __future__ import annotations
 
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import (
     HistoryPolicy,
     QoSProfile,
@@ -25,6 +33,16 @@ DEMAND_DEPTH = 1
 COMMAND_DEPTH = 1
 STATUS_DEPTH = 10
 DIAGNOSTICS_DEPTH = 10
+
+
+def publisher_events() -> PublisherEventCallbacks:
+    """No event handlers on a suite publisher (see the module docstring)."""
+    return PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def subscription_events() -> SubscriptionEventCallbacks:
+    """No event handlers on a suite subscription (see the module docstring)."""
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def sensor_qos() -> QoSProfile:

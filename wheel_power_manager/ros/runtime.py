@@ -5,10 +5,10 @@ autostart, and the spin/shutdown pattern (zero torque on the way down is each no
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any, Protocol
 
-from lifecycle_msgs.msg import State
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.utilities import try_shutdown
 
@@ -23,19 +23,32 @@ def clock_s(node: Node) -> Callable[[], float]:
     return now_s
 
 
-def lifecycle_state(node: LifecycleNode) -> str:
-    """'unconfigured', 'inactive', 'active', 'finalized' (or a transition state)."""
-    return str(node._state_machine.current_state[1])
+class ManagedNode(Protocol):
+    """A lifecycle node of this suite.  ``configured``: it holds the objects its configure
+    built (inactive or active), which it knows from its own transition callbacks.
+
+    Why not ask rclpy: rclpy 7.1.6 (Jazzy) has no public accessor for a LifecycleNode's
+    current state.  ``LifecycleNodeMixin`` keeps the state machine in ``_state_machine``
+    (private, read by rclpy's own ``trigger_shutdown``); the public surface is
+    ``trigger_<transition>()`` (returns the callback's result, not the new state), the
+    ``on_<transition>`` hooks, managed entities and the ``<node>/get_state`` service — which
+    a node cannot call on itself from its single-threaded executor without deadlocking.
+    (rclcpp has ``get_current_state()``; rclpy has no equivalent.)  Tests read the state
+    through the public ``get_state`` service like ``ros2 lifecycle get`` does.
+    """
+
+    @property
+    def configured(self) -> bool: ...
+
+    def trigger_configure(self) -> Any: ...
+
+    def trigger_activate(self) -> Any: ...
 
 
-def is_configured(node: LifecycleNode) -> bool:
-    return lifecycle_state(node) in ("inactive", "active", "activating", "deactivating")
-
-
-def autostart(node: LifecycleNode) -> bool:
-    """Configure and activate; False (and the node left where it failed) on failure."""
-    if node._state_machine.current_state[0] == State.PRIMARY_STATE_UNCONFIGURED \
-            and node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+def autostart(node: ManagedNode) -> bool:
+    """Configure (unless configured already) and activate; False (and the node left where it
+    failed) on failure."""
+    if not node.configured and node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
         return False
     return bool(node.trigger_activate() == TransitionCallbackReturn.SUCCESS)
 

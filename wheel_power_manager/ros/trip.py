@@ -105,15 +105,25 @@ class TripMonitor:
                           tuple((k, f"{v:.6g}") for k, v in zip(TRIP_FIELDS, self.values(),
                                                                   strict=True)))
         s = self.latest
+        level, msg = self._mobility()
         if s is None:
-            return [trip, Diagnostic("mobility", OK, "no data yet")]
-        margin = min(s.p_x, s.p_mu)
-        if not math.isfinite(margin) or margin < 0.0:
-            level, msg = ERROR, "cannot move: demand resistance beyond traction capacity"
-        elif margin < self.mobility_warn:
-            level, msg = WARN, "near the limit of mobility"
-        else:
-            level, msg = OK, "mobile"
+            return [trip, Diagnostic("mobility", level, msg)]
         mob = Diagnostic("mobility", level, msg, (("p_x", f"{s.p_x:.4f}"),
                                                   ("p_mu", f"{s.p_mu:.4f}")))
         return [trip, mob]
+
+    def levels(self) -> tuple[tuple[str, int], ...]:
+        """The levels :meth:`diagnostics` would report, without formatting them (checked
+        every cycle; the report itself is built only when it goes out)."""
+        return (("trip", OK), ("mobility", self._mobility()[0]))
+
+    def _mobility(self) -> tuple[int, str]:
+        s = self.latest
+        if s is None:
+            return OK, "no data yet"
+        margin = min(s.p_x, s.p_mu)
+        if not math.isfinite(margin) or margin < 0.0:
+            return ERROR, "cannot move: demand resistance beyond traction capacity"
+        if margin < self.mobility_warn:
+            return WARN, "near the limit of mobility"
+        return OK, "mobile"
