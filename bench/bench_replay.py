@@ -8,8 +8,10 @@
 1. Throughput, on 60 s of bag: control cycles per second, ratio to real time (target ≥ 50×)
    and the wall time per cycle (p50/p99/max: everything between two cycles — decoding the
    inputs that arrived, the pipeline, recording the outputs), for the full replay and for
-   the pipeline alone (no output bag, no comparison strategy); and the process CPU time per
-   cycle, which is what the ratio would be on a core of its own (the machine is shared).
+   the pipeline alone (no output bag, no comparison strategy); the process CPU time per
+   cycle, which is what the ratio would be on a core of its own (the machine is shared),
+   split into ``Pipeline.step`` and the replay's own work, overall and in the steady state
+   (from the second cycle on, without the start-up).
 2. Memory over an hour-long bag: RSS at the start, the middle and the end of the replay
    (the report keeps sums and a bounded plot series; the output bag streams to disk).
 
@@ -34,6 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from wheel_power_manager.io.bag_replay import ReplayOptions, run_replay  # noqa: E402
+from wheel_power_manager.pipeline import Pipeline  # noqa: E402
 from wheel_power_manager.replay.engine import CycleRecord  # noqa: E402
 
 
@@ -55,20 +58,54 @@ def make_bag(out: Path, name: str, duration_s: float) -> Path:
     return out / name
 
 
-class CycleTimer:
-    """Wall time between consecutive cycles; RSS samples every ``every`` cycles."""
+class StepClock:
+    """Process CPU time spent inside ``Pipeline.step`` (every strategy's pipeline): the rest
+    of a replay's CPU time is the replay's own work (decoding, bookkeeping, recording)."""
 
-    def __init__(self, every: int = 0) -> None:
+    def __init__(self) -> None:
+        self.cpu_s = 0.0
+        self._orig = Pipeline.step
+
+    def __enter__(self) -> StepClock:
+        orig = self._orig
+
+        def timed(pipe: Pipeline, *args: Any) -> Any:
+            t = time.process_time()
+            try:
+                return orig(pipe, *args)
+            finally:
+                self.cpu_s += time.process_time() - t
+
+        Pipeline.step = timed  # type: ignore[method-assign,assignment]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        Pipeline.step = self._orig  # type: ignore[method-assign]
+
+
+class CycleTimer:
+    """Wall time between consecutive cycles; RSS samples every ``every`` cycles; process
+    and ``Pipeline.step`` CPU time at the first and the latest cycle (the steady state,
+    without the start-up: imports, opening the bags, the first cycle's templates)."""
+
+    def __init__(self, every: int = 0, steps: StepClock | None = None) -> None:
         self.last: float | None = None
         self.dts: list[float] = []
         self.every = every
         self.n = 0
         self.rss: list[tuple[int, float]] = []
+        self.steps = steps
+        self.first_cpu = self.last_cpu = 0.0
+        self.first_step = self.last_step = 0.0
 
     def __call__(self, rec: CycleRecord) -> None:
         now = time.perf_counter()
+        self.last_cpu = time.process_time()
+        self.last_step = self.steps.cpu_s if self.steps is not None else 0.0
         if self.last is not None:
             self.dts.append(now - self.last)
+        else:
+            self.first_cpu, self.first_step = self.last_cpu, self.last_step
         self.last = now
         self.n += 1
         if self.every and self.n % self.every == 0:
@@ -76,21 +113,30 @@ class CycleTimer:
 
 
 def throughput(bag: Path, out: Path, label: str, duration_s: float, **kw: Any) -> None:
-    timer = CycleTimer()
     opts = replace(ReplayOptions(bags=(str(bag),), plots=False, duration_s=duration_s), **kw)
     if opts.out_dir:
         opts = replace(opts, out_dir=str(out / label))
-    t = time.perf_counter()
-    cpu = time.process_time()
-    run = run_replay(opts, observer=timer)
-    wall = time.perf_counter() - t
-    cpu = time.process_time() - cpu
+    with StepClock() as steps:
+        timer = CycleTimer(steps=steps)
+        t = time.perf_counter()
+        cpu = time.process_time()
+        run = run_replay(opts, observer=timer)
+        wall = time.perf_counter() - t
+        cpu = time.process_time() - cpu
     us = np.array(timer.dts) * 1e6
     cycles = run.report.cycles
+    per = 1e6 / cycles
     print(f"{label:<34} {cycles / wall:6.0f} cycles/s {run.report.duration_s / wall:5.1f}x real "
           f"time | per cycle p50 {np.percentile(us, 50):6.0f} us p99 "
-          f"{np.percentile(us, 99):7.0f} us max {us.max():8.0f} us | CPU {cpu / cycles * 1e6:5.0f}"
-          f" us/cycle = {run.report.duration_s / cpu:4.1f}x real time on a free core")
+          f"{np.percentile(us, 99):7.0f} us max {us.max():8.0f} us | CPU {cpu * per:5.0f}"
+          f" us/cycle = {run.report.duration_s / cpu:4.1f}x real time on a free core; "
+          f"Pipeline.step {steps.cpu_s * per:5.0f} us, replay's own {(cpu - steps.cpu_s) * per:4.0f}"
+          f" us/cycle")
+    k = max(timer.n - 1, 1)
+    cpu_ss = (timer.last_cpu - timer.first_cpu) / k * 1e6
+    step_ss = (timer.last_step - timer.first_step) / k * 1e6
+    print(f"{'':<34} steady state (cycle 2 to {timer.n}): CPU {cpu_ss:5.0f} us/cycle, "
+          f"Pipeline.step {step_ss:5.0f} us, replay's own {cpu_ss - step_ss:4.0f} us/cycle")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,6 +3,10 @@ adapters the live nodes use (``msg_adapters.ros_inputs``, ``msg_adapters.can_map
 checks a recording needs (undecodable messages, stamps going backwards or repeating).
 
 A bad message is dropped and counted, never fatal; the counts become user-facing notes.
+
+JointState, Imu and Odometry — nearly all of a recording — are first tried by the CDR
+parsers of :mod:`.bag_cdr` (a few µs instead of ~50 µs through rosbags and the adapters);
+whatever they do not accept takes the adapter path, which has the final word.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from ..replay.events import (
     WheelSample,
 )
 from ..ros import topics
+from .bag_cdr import JointStateParser, parse_imu, parse_odometry_speed
 from .bag_reader import BagMessage, BagTopic, normalize_topic
 
 #: input role → (default topic, message type)
@@ -74,6 +79,7 @@ class InputRouter:
         self._by_topic = {t: r for r, t in self.roles.items()}
         self.joints = JointStateDecoder(vehicle.joint_names,
                                         ignore_unknown_joints=ignore_unknown_joints)
+        self._fast_joints = JointStateParser(vehicle.joint_names)
         self.stamps = MonotonicStamps()
         self._last_stamp: dict[str, float] = {}
         self.dropped: dict[tuple[str, str], _Tally] = {}
@@ -149,6 +155,9 @@ class InputRouter:
         if role is None:
             return []
         t_s = msg.t_ns * 1e-9
+        fast = self._fast(role, msg.data, t_s)
+        if fast is not None:
+            return [fast] if self._in_order(msg.topic, fast.stamp_s, t_s) else []
         try:
             m = self.deserialize(msg)
         except Exception as exc:  # garbage CDR raises anything from struct to Unicode errors
@@ -161,10 +170,26 @@ class InputRouter:
             stamp = header_time_s(m)
             if not self._in_order(msg.topic, stamp, t_s):
                 return []
-            return [self._decode_role(role, m, t_s, stamp)]
+            event = self._decode_role(role, m, t_s, stamp)
         except (InputError, AttributeError, TypeError, ValueError) as exc:
             self.drop(msg.topic, "invalid", t_s, str(exc))
             return []
+        if role == "wheel_states":
+            self._fast_joints.learn(msg.data, tuple(str(n) for n in m.name))
+        return [event]
+
+    def _fast(self, role: str, data: bytes, t_s: float) -> InputEvent | None:
+        """The sample of an ordinary message through :mod:`.bag_cdr`, or None."""
+        if role == "wheel_states":
+            w = self._fast_joints.parse(data)
+            return None if w is None else WheelSample(t_s, w[1], w[2], w[0])
+        if role == "imu":
+            i = parse_imu(data)
+            return None if i is None else ImuSample(t_s, i[1], i[2], i[0])
+        if role == "odom":
+            o = parse_odometry_speed(data)
+            return None if o is None else GroundSpeedSample(t_s, o[1], o[0])
+        return None
 
     def _in_order(self, source: str, stamp: float | None, t_s: float) -> bool:
         try:

@@ -371,7 +371,9 @@ class BagReader:
         time order (ties: the earlier bag first, then recorded order)."""
         streams = [self._stream(s, conns, start_ns, stop_ns)
                    for s, conns in zip(self._sources, self._conns, strict=True)]
-        for _, _, _, msg in heapq.merge(*streams):
+        # one bag needs no merge (a generator level less per message)
+        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams)
+        for _, _, _, msg in merged:
             yield msg
 
     def _stream(self, src: _Source, conns: list[Connection], start_ns: int | None,

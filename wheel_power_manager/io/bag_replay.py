@@ -31,7 +31,7 @@ from ..replay.report import (
 from .bag_inputs import InputRouter
 from .bag_outputs import OutputRecorder
 from .bag_reader import BagReader
-from .bag_writer import BagWriter
+from .bag_writer import BagWriter, ChannelWriter
 
 
 @dataclass(frozen=True)
@@ -154,6 +154,8 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
             writer: BagWriter | None, log: CycleLog, name: str, out: Path | None,
             observer: Callable[[CycleRecord], None] | None) -> ReplayRun:
     recorder: OutputRecorder | None = None
+    #: recorded topic → its writer in the output bag (inputs are copied byte for byte)
+    copy: dict[str, ChannelWriter] = {}
     if writer is not None:
         writer.open()
         if opts.record_inputs:
@@ -161,6 +163,7 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
                 if t.decodable:
                     writer.add_topic(t.name, t.msgtype, msgdef=t.msgdef or None,
                                      rihs01=t.rihs01 or None)
+                    copy[t.name] = writer.channel(t.name)
         if opts.record_outputs:
             recorder = OutputRecorder(writer, vehicle, opts.strategy,
                                       status_rate_hz=opts.status_rate_hz,
@@ -189,8 +192,8 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
                 shifted = msg if not offset_ns else type(msg)(t_ns, msg.topic, msg.msgtype,
                                                                msg.data, msg.source)
                 events = router.decode(shifted)
-                if writer is not None and opts.record_inputs and not router.last_undecodable:
-                    writer.write_raw(msg.topic, t_ns, msg.data)
+                if copy and not router.last_undecodable:
+                    copy[msg.topic](t_ns, msg.data)
                 if t_ns < last_ns:
                     router.drop(msg.topic, "receive_backwards", t_ns * 1e-9,
                                 f"{(last_ns - t_ns) * 1e-9:.6f} s before the previous message")

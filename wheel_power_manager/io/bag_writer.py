@@ -4,6 +4,11 @@ Messages are serialized with the rosbags typestore (ROS 2 Jazzy standard types, 
 type registered from an input bag's own definitions, e.g. ``can_msgs/msg/Frame``).  rclpy
 messages are accepted too and serialized with ``rclpy.serialization`` (imported only then).
 
+Writing is the replay's hottest I/O (seven messages per control cycle), so
+:meth:`BagWriter.channel` hands out a per-topic writer that skips rosbags' per-message
+checks (a scan of the connection list) and, for MCAP, frames the record itself with one
+``struct`` call — the same bytes rosbags' ``McapWriter.write`` produces (tested).
+
 A recording must survive the replay failing half-way: :meth:`BagWriter.close` always writes
 the index and ``metadata.yaml`` — the context manager closes (never aborts) on an exception —
 and a sqlite3 bag is committed every few thousand messages so even a killed process leaves
@@ -12,12 +17,16 @@ the messages up to the last commit.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import struct
+from collections import defaultdict
+from collections.abc import Callable, Mapping, Sequence
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionMode
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -26,6 +35,15 @@ from ..errors import BagError
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 #: a sqlite3 bag is committed this often (messages), bounding what a kill can lose
 _SQLITE_COMMIT_EVERY = 5000
+#: an MCAP Message record: opcode, record length, channel id, sequence, log and publish time
+_MCAP_MESSAGE = struct.Struct("<BQHIQQ")
+#: rosbags closes an MCAP chunk once it is larger than this (storage_mcap.McapWriter.write)
+_MCAP_CHUNK_BYTES = 2**20
+
+#: writes one serialized message on one topic: (receive time ns, CDR bytes)
+ChannelWriter = Callable[[int, bytes], None]
+#: writes messages at one time on several topics: (receive time ns, topic indices, CDRs)
+MultiWriter = Callable[[int, Sequence[int], Sequence[bytes]], None]
 
 
 class BagWriter:
@@ -48,6 +66,7 @@ class BagWriter:
         self.counts: dict[str, int] = {}
         self._since_commit = 0
         self._closed = False
+        self._puts: dict[str, ChannelWriter] = {}
 
     def __enter__(self) -> BagWriter:
         self.open()
@@ -115,18 +134,160 @@ class BagWriter:
 
     def write_raw(self, topic: str, t_ns: int, data: bytes) -> None:
         """Write already-serialized CDR bytes on a declared topic."""
+        self.channel(topic)(int(t_ns), data)
+
+    def channel(self, topic: str) -> ChannelWriter:
+        """The writer of one declared topic: ``put(t_ns, cdr_bytes)`` (``t_ns`` an int).
+        Valid while the bag is open."""
+        put = self._puts.get(topic)
+        if put is not None:
+            return put
         w = self._require_open()
         conn = self._conns.get(topic)
         if conn is None:
             raise BagError(f"{self.path}: topic {topic} was not declared")
-        try:
-            w.write(conn, int(t_ns), data)
-        except Exception as exc:  # WriterError, sqlite3.Error, OSError (disk full)
-            raise BagError(f"{self.path}: cannot write to {topic}: {exc}") from exc
-        self.counts[topic] += 1
-        self._since_commit += 1
-        if self.storage == "sqlite3" and self._since_commit >= _SQLITE_COMMIT_EVERY:
-            self._commit()
+        storage = w.storage
+        if self._puts_are_mcap:
+            put = self._mcap_channel(w, storage, conn, topic)
+        else:
+            put = self._plain_channel(w, conn, topic)
+        self._puts[topic] = put
+        return put
+
+    def channels(self, topics: Sequence[str]) -> MultiWriter:
+        """A writer of several declared topics at once: ``put(t_ns, indices, cdrs)`` writes
+        each ``cdrs[k]`` on ``topics[indices[k]]``, in that order — the same bytes as one
+        ``channel`` call per message, for less work per message (a cycle's outputs)."""
+        singles = [self.channel(t) for t in topics]
+        w = self._require_open()
+        storage = w.storage
+        if self._puts_are_mcap:
+            return self._mcap_channels(w, storage, list(topics), singles)
+
+        def put(t_ns: int, indices: Sequence[int], datas: Sequence[bytes]) -> None:
+            for i, data in zip(indices, datas, strict=True):
+                singles[i](t_ns, data)
+
+        return put
+
+    @staticmethod
+    def _install_chunk_closer(storage: Any) -> None:
+        if not getattr(storage, "_wpm_fast_close", False):
+            storage.close_chunk = lambda: _close_mcap_chunk(storage)
+            storage._wpm_fast_close = True
+
+    def _mcap_channels(self, w: Writer, storage: Any, topics: list[str],
+                       singles: list[ChannelWriter]) -> MultiWriter:
+        cids = [self._conns[t].id for t in topics]
+        self._install_chunk_closer(storage)
+        counts, bag_counts, stats = self.counts, w.counts, storage.channel_stats
+        pack = _MCAP_MESSAGE.pack
+
+        def put(t_ns: int, indices: Sequence[int], datas: Sequence[bytes]) -> None:
+            chunk = storage.chunk
+            bio = chunk.bio
+            start = bio.tell()
+            # 31 bytes per record: opcode, record length, channel, sequence, two times
+            size = 31 * len(datas) + sum(map(len, datas))
+            if (self._writer is None or start + size > _MCAP_CHUNK_BYTES
+                    or len(indices) != len(datas)):
+                # the rare batch that closes the chunk (or a closed bag): one by one, so the
+                # chunk ends where rosbags would end it
+                for i, data in zip(indices, datas, strict=True):
+                    singles[i](t_ns, data)
+                return
+            if t_ns < w.min_timestamp:
+                w.min_timestamp = t_ns
+            if t_ns > w.max_timestamp:
+                w.max_timestamp = t_ns
+            if t_ns < storage.message_start_time:
+                storage.message_start_time = t_ns
+            if t_ns > storage.message_end_time:
+                storage.message_end_time = t_ns
+            if t_ns < chunk.message_start_time:
+                chunk.message_start_time = t_ns
+            if t_ns > chunk.message_end_time:
+                chunk.message_end_time = t_ns
+            msgs = chunk.msgs
+            parts = []
+            offset = start
+            for i, data in zip(indices, datas, strict=True):
+                cid = cids[i]
+                msgs[cid].append((t_ns, offset))
+                parts.append(pack(0x05, 22 + len(data), cid, 0, t_ns, t_ns))
+                parts.append(data)
+                offset += 31 + len(data)
+                stats[cid] += 1
+                bag_counts[cid] += 1
+                counts[topics[i]] += 1
+            bio.write(b"".join(parts))
+
+        return put
+
+    @property
+    def _puts_are_mcap(self) -> bool:
+        """Whether messages are framed here (MCAP, uncompressed, rosbags' McapWriter)."""
+        w = self._require_open()
+        return (self.storage == "mcap" and w.compression_mode == CompressionMode.NONE
+                and hasattr(w.storage, "chunk") and hasattr(w.storage, "channel_stats"))
+
+    def _plain_channel(self, w: Writer, conn: Connection, topic: str) -> ChannelWriter:
+        counts = self.counts
+        sqlite = self.storage == "sqlite3"
+
+        def put(t_ns: int, data: bytes) -> None:
+            if self._writer is None:
+                raise BagError(f"{self.path}: bag is not open for writing")
+            try:
+                w.write(conn, t_ns, data)
+            except Exception as exc:  # WriterError, sqlite3.Error, OSError (disk full)
+                raise BagError(f"{self.path}: cannot write to {topic}: {exc}") from exc
+            counts[topic] += 1
+            self._since_commit += 1
+            if sqlite and self._since_commit >= _SQLITE_COMMIT_EVERY:
+                self._commit()
+
+        return put
+
+    def _mcap_channel(self, w: Writer, storage: Any, conn: Connection,
+                      topic: str) -> ChannelWriter:
+        """What ``Writer.write`` → ``McapWriter.write`` do for one message, minus the
+        per-call lookups (rosbags 0.11.9 internals; test_replay_io checks the bytes)."""
+        cid = conn.id
+        self._install_chunk_closer(storage)
+        counts, bag_counts, stats = self.counts, w.counts, storage.channel_stats
+        pack = _MCAP_MESSAGE.pack
+
+        def put(t_ns: int, data: bytes) -> None:
+            if self._writer is None:
+                raise BagError(f"{self.path}: bag is not open for writing")
+            chunk = storage.chunk  # replaced by close_chunk()
+            if t_ns < w.min_timestamp:
+                w.min_timestamp = t_ns
+            if t_ns > w.max_timestamp:
+                w.max_timestamp = t_ns
+            if t_ns < storage.message_start_time:
+                storage.message_start_time = t_ns
+            if t_ns > storage.message_end_time:
+                storage.message_end_time = t_ns
+            if t_ns < chunk.message_start_time:
+                chunk.message_start_time = t_ns
+            if t_ns > chunk.message_end_time:
+                chunk.message_end_time = t_ns
+            bio = chunk.bio
+            chunk.msgs[cid].append((t_ns, bio.tell()))
+            bio.write(pack(0x05, 22 + len(data), cid, 0, t_ns, t_ns))
+            bio.write(data)
+            stats[cid] += 1
+            bag_counts[cid] += 1
+            counts[topic] += 1
+            if bio.tell() > _MCAP_CHUNK_BYTES:
+                try:
+                    storage.close_chunk()
+                except Exception as exc:  # OSError (disk full)
+                    raise BagError(f"{self.path}: cannot write to {topic}: {exc}") from exc
+
+        return put
 
     def _commit(self) -> None:
         # rosbags keeps one sqlite3 transaction for the whole bag; commit it in pieces.
@@ -151,3 +312,36 @@ class BagWriter:
         if self._writer is None:
             raise BagError(f"{self.path}: bag is not open for writing")
         return self._writer
+
+
+def _close_mcap_chunk(storage: Any) -> None:
+    """``McapWriter.close_chunk`` of rosbags 0.11.9, byte for byte, with the message index
+    packed in one call per channel instead of two calls per message (a chunk holds ~5000
+    messages: 10 ms → 1 ms)."""
+    chunk = storage.chunk
+    size = chunk.bio.tell()
+    data = storage.compressor(chunk.bio.getvalue())
+    comp = storage.compression.encode()
+    head = (struct.pack("<QQQII", chunk.message_start_time, chunk.message_end_time, size, 0,
+                        len(comp)) + comp + struct.pack("<Q", len(data)))
+    out = storage.bio
+    chunk_start = out.tell()
+    out.write(struct.pack("<BQ", 0x06, len(head) + len(data)))
+    out.write(head)
+    out.write(data)
+    chunk_end = out.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, out.tell()))
+        flat = [x for pair in msgs for x in pair]  # (time, offset) pairs
+        out.write(struct.pack(f"<BQHI{len(flat)}Q", 0x07, 6 + 8 * len(flat), cid,
+                              8 * len(flat), *flat))
+    index = BytesIO()
+    index.write(struct.pack("<QQQQI", chunk.message_start_time, chunk.message_end_time,
+                            chunk_start, chunk_end - chunk_start, len(offsets) * 10))
+    for cid, offset in offsets:
+        index.write(struct.pack("<HQ", cid, offset))
+    index.write(struct.pack("<QI", out.tell() - chunk_end, len(comp)) + comp)
+    index.write(struct.pack("<QQ", len(data), size))
+    storage.chunks.append(index)
+    storage.chunk = type(chunk)(2**63 - 1, 0, BytesIO(), defaultdict(list))

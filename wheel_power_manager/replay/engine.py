@@ -24,7 +24,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..core.efficiency import PowerBalance, power_balance
+from ..core.efficiency import PowerBalance
 from ..core.terrain import TerrainSpec
 from ..core.types import AllocationStatus, Demand, SensorFrame
 from ..core.vehicle import VehicleParams
@@ -32,6 +32,7 @@ from ..errors import InputError, WpmError
 from ..pipeline import CycleOutput, Pipeline, PipelineSettings
 from .events import DemandSample, GroundSpeedSample, ImuSample, InputEvent, WheelSample
 from .frames import FrameAssembler
+from .kernels import N_BALANCE, measured_force, recorded_balance
 from .metrics import (
     EnergyMeter,
     EnergyTotals,
@@ -44,6 +45,8 @@ from .metrics import (
 DEMAND_MODES = ("auto", "recorded", "torques", "motion")
 #: name of the row judging the recorded torques
 RECORDED = "recorded"
+#: core.efficiency's "no power" threshold, W (the efficiencies of a zero flow are 1)
+EPS_W = 1e-9
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,10 @@ class ReplayEngine:
         self._motion_accel = 0.0
         self._last_primary: CycleOutput | None = None
         self._f = terrain.rolling_resistance
+        e = vehicle.energy
+        self._eta_source = (e.transmission_efficiency if e.kind == "fuel"
+                            else e.drive_efficiency)
+        self._balance = np.empty(N_BALANCE)
 
     # -- input -------------------------------------------------------------------------------
     def push(self, event: InputEvent) -> None:
@@ -256,29 +263,22 @@ class ReplayEngine:
 
     def _measured_force_n(self, t_s: float) -> float | None:
         """Σ T_i / r_i of the fresh measured torques (nominal radii), N."""
-        held = self.frames.held_torque_nm
         if t_s - self.frames.held_torque_t_s > self.settings.torque_fresh_s:
             return None
-        driven = self.vehicle.driven
-        if not np.all(np.isfinite(held[driven])):
-            return None
-        torque = np.where(np.isfinite(held), held, 0.0)
-        return float(np.sum(torque / self.vehicle.rolling_radius_m))
+        force = measured_force(self.frames.held_torque_nm, self.vehicle.driven,
+                               self.vehicle.rolling_radius_m)
+        return None if math.isnan(force) else force
 
     def _recorded_balance(self, t_s: float, primary: CycleOutput) -> PowerBalance | None:
         """The power balance of the measured torques, with the primary's estimate."""
-        held = self.frames.held_torque_nm
         if t_s - self.frames.held_torque_t_s > self.settings.torque_fresh_s:
-            return None
-        driven = self.vehicle.driven
-        if not np.all(np.isfinite(held[driven])):
             return None
         est = primary.estimate
         v = self.vehicle
-        r = np.where(np.isfinite(est.rolling_radius_m), est.rolling_radius_m,
-                     v.rolling_radius_m)
-        torque = np.where(np.isfinite(held), held, 0.0)
-        slip = np.clip(np.nan_to_num(est.slip, nan=0.0), -0.99, 0.99)
-        loads = np.where(np.isfinite(est.normal_load_n), est.normal_load_n, 0.0)
-        return power_balance(torque / r, slip, est.speed_mps, self._f * loads,
-                             v.efficiency_positive, v.efficiency_negative, v.energy)
+        b = self._balance
+        if not recorded_balance(self.frames.held_torque_nm, v.driven, est.rolling_radius_m,
+                                v.rolling_radius_m, est.slip, est.normal_load_n, self._f,
+                                est.speed_mps, v.efficiency_positive, v.efficiency_negative,
+                                self._eta_source, EPS_W, b):
+            return None
+        return PowerBalance(*b.tolist())

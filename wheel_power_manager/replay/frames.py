@@ -8,6 +8,7 @@ import numpy as np
 from ..core.types import SensorFrame
 from ..core.vehicle import FloatArray
 from .events import GroundSpeedSample, ImuSample, WheelSample
+from .kernels import merge_wheels
 
 
 class FrameAssembler:
@@ -19,6 +20,7 @@ class FrameAssembler:
 
     def __init__(self, n_wheels: int) -> None:
         self.n = n_wheels
+        self._nan = np.full(n_wheels, np.nan)  # copied: cheaper than np.full every cycle
         self._speed = np.full(n_wheels, np.nan)
         self._torque = np.full(n_wheels, np.nan)
         self._accel: FloatArray | None = None
@@ -31,12 +33,8 @@ class FrameAssembler:
         self.held_torque_t_s = -np.inf
 
     def add_wheels(self, s: WheelSample) -> None:
-        got = np.isfinite(s.speed_radps)
-        self._speed[got] = s.speed_radps[got]
-        tq = np.isfinite(s.torque_nm)
-        if np.any(tq):
-            self._torque[tq] = s.torque_nm[tq]
-            self.held_torque_nm[tq] = s.torque_nm[tq]
+        if merge_wheels(s.speed_radps, s.torque_nm, self._speed, self._torque,
+                        self.held_torque_nm):
             self.held_torque_t_s = s.t_s
         self._touch(s.t_s)
 
@@ -62,8 +60,8 @@ class FrameAssembler:
         frame = SensorFrame(t_s=self._t_s, wheel_speed_radps=self._speed,
                             wheel_torque_nm=self._torque, accel_mps2=self._accel,
                             gyro_radps=self._gyro, ground_speed_mps=self._ground)
-        self._speed = np.full(self.n, np.nan)
-        self._torque = np.full(self.n, np.nan)
+        self._speed = self._nan.copy()
+        self._torque = self._nan.copy()
         self._accel = self._gyro = None
         self._ground = None
         self._fresh = False

@@ -5,6 +5,7 @@ and the totals of several bags add up into one merged report.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -12,6 +13,7 @@ import numpy as np
 from ..core.efficiency import PowerBalance
 from ..core.types import AllocationStatus
 from ..core.vehicle import BoolArray, EnergySource, FloatArray
+from .kernels import track_slips
 
 #: a mobility index below this is reported as an event (0 = limit of mobility)
 MOBILITY_MARGIN = 0.1
@@ -91,28 +93,39 @@ class EnergyMeter:
     def __init__(self, energy: EnergySource) -> None:
         self.energy = energy
         self.totals = EnergyTotals()
-        self._acc = np.zeros(9)
-        self._counts = np.zeros(4, dtype=np.int64)
+        self._electric = energy.kind == "electric"
+        # Python floats: nine small sums cost less this way than as one numpy call
+        self._acc = [0.0] * 9
+        self._counts = [0, 0, 0, 0]
 
     def add(self, dt_s: float, speed_mps: float, b: PowerBalance,
             status: AllocationStatus | None = None, safe_state: bool = False,
             unmet_force_n: float = 0.0) -> None:
-        source = b.engine_w if self.energy.kind == "electric" else max(b.engine_w, 0.0)
-        traction = b.wheel_input_w > 0.0
-        self._acc += dt_s * np.array([
-            1.0, abs(speed_mps), source,
-            b.wheel_input_w if traction else 0.0, b.output_w if traction else 0.0,
-            b.slip_loss_w if traction else 0.0, b.driveline_loss_w if traction else 0.0,
-            b.rolling_loss_w,
-            abs(unmet_force_n * speed_mps) if np.isfinite(unmet_force_n) else 0.0])
-        self._counts += (1, status == AllocationStatus.SATURATED,
-                         status == AllocationStatus.FALLBACK, safe_state)
+        a, c = self._acc, self._counts
+        source = b.engine_w if self._electric else max(b.engine_w, 0.0)
+        a[0] += dt_s
+        a[1] += dt_s * abs(speed_mps)
+        a[2] += dt_s * source
+        if b.wheel_input_w > 0.0:  # traction phase
+            a[3] += dt_s * b.wheel_input_w
+            a[4] += dt_s * b.output_w
+            a[5] += dt_s * b.slip_loss_w
+            a[6] += dt_s * b.driveline_loss_w
+        a[7] += dt_s * b.rolling_loss_w
+        if math.isfinite(unmet_force_n):
+            a[8] += dt_s * abs(unmet_force_n * speed_mps)
+        c[0] += 1
+        if status == AllocationStatus.SATURATED:
+            c[1] += 1
+        elif status == AllocationStatus.FALLBACK:
+            c[2] += 1
+        if safe_state:
+            c[3] += 1
 
     def result(self) -> EnergyTotals:
         a, c = self._acc, self._counts
-        return EnergyTotals(float(a[0]), float(a[1]), float(a[2]), float(a[3]), float(a[4]),
-                            float(a[5]), float(a[6]), float(a[7]), float(a[8]), int(c[0]),
-                            int(c[1]), int(c[2]), int(c[3]))
+        return EnergyTotals(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], c[0], c[1],
+                            c[2], c[3])
 
 
 @dataclass(frozen=True)
@@ -143,12 +156,12 @@ class MobilityTracker:
 
     def add(self, t_s: float, p_x: float, p_mu: float, saturated: bool,
             unallocated_force_n: float) -> None:
-        px = p_x if np.isfinite(p_x) else 1.0
-        pm = p_mu if np.isfinite(p_mu) else 1.0
+        px = p_x if math.isfinite(p_x) else 1.0
+        pm = p_mu if math.isfinite(p_mu) else 1.0
         active = px < self.margin or pm < self.margin or saturated
         ev = self._open
         if active:
-            unalloc = abs(unallocated_force_n) if np.isfinite(unallocated_force_n) else 0.0
+            unalloc = abs(unallocated_force_n) if math.isfinite(unallocated_force_n) else 0.0
             if ev is None:
                 self._open = MobilityEvent(t_s, t_s, px, pm, unalloc)
             else:
@@ -205,13 +218,8 @@ class SlipTracker:
         self._time = 0.0
 
     def add(self, dt_s: float, slip: FloatArray, valid: BoolArray) -> None:
-        s = np.where(np.asarray(valid, dtype=bool) & np.isfinite(slip), np.abs(slip), 0.0)
-        over = s > self.threshold
-        self._max = np.maximum(self._max, s)
-        self._over_s += dt_s * over
-        self._events += over & ~self._was_over
-        self._was_over = over
-        self._sum += dt_s * s
+        track_slips(dt_s, slip, valid, self.threshold, self._max, self._over_s, self._events,
+                    self._was_over, self._sum)
         self._time += dt_s
 
     def result(self) -> SlipSummary:

@@ -212,16 +212,23 @@ class SeriesBuffer:
         self._seen = 0
 
     def add(self, row: FloatArray) -> None:
+        slot = self.slot()
+        if slot is not None:
+            slot[:] = row
+
+    def slot(self) -> FloatArray | None:
+        """The row to fill for the next sample, or None when the sample is not kept."""
         self._seen += 1
         if (self._seen - 1) % self.stride:
-            return
+            return None
         if self.n == len(self.data):
             half = self.data[::2].copy()
             self.n = len(half)
             self.data[: self.n] = half
             self.stride *= 2
-        self.data[self.n] = row
         self.n += 1
+        row: FloatArray = self.data[self.n - 1]
+        return row
 
     def rows(self) -> FloatArray:
         return self.data[: self.n]
@@ -238,7 +245,12 @@ class CycleLog:
         n = vehicle.n_wheels
         self._fh: IO[str] | None = None
         self._cum_m = 0.0
-        self._cum_j = np.zeros(len(self.strategies) + 1)
+        self._cum_j = [0.0] * (len(self.strategies) + 1)
+        self._fuel = vehicle.energy.kind == "fuel"
+        self._n = n
+        self._row_format = ",".join(["%.6f", "%.6g", "%.6g", "%.6g", "%s", "%d"]
+                                    + ["%.6g"] * (3 + 2 * n + len(self.strategies) + 1)
+                                    ) + "\r\n"
         self.t0: float | None = None
         self._demand = math.nan
         # t, speed, demand accel, p_x, p_mu, distance, torque[n], slip[n], energy[k + 1]
@@ -246,8 +258,7 @@ class CycleLog:
         if csv_path is not None:
             csv_path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = csv_path.open("w", newline="")
-            self._writer = csv.writer(self._fh)
-            self._writer.writerow(
+            csv.writer(self._fh).writerow(
                 ["t_s", "speed_mps", "accel_demand_mps2", "required_force_n", "status",
                  "safe_state", "p_x", "p_mu", "consumption_per_km"]
                 + [f"torque_nm_{w}" for w in self.names] + [f"slip_{w}" for w in self.names]
@@ -256,33 +267,40 @@ class CycleLog:
     def __call__(self, rec: CycleRecord) -> None:
         out = rec.primary
         est = out.estimate
+        dt = rec.dt_s
         if self.t0 is None:
             self.t0 = rec.t_s
-        fuel = self.vehicle.energy.kind == "fuel"
-        engine = [rec.outputs[s].balance.engine_w if s in rec.outputs else math.nan
+        outputs = rec.outputs
+        engine = [outputs[s].balance.engine_w if s in outputs else math.nan
                   for s in self.strategies]
         engine.append(rec.recorded.engine_w if rec.recorded is not None else math.nan)
-        self._cum_m += abs(est.speed_mps) * rec.dt_s
+        self._cum_m += abs(est.speed_mps) * dt
+        cum = self._cum_j
         for i, p in enumerate(engine):
             if math.isfinite(p):
-                self._cum_j[i] += rec.dt_s * (max(p, 0.0) if fuel else p)
+                cum[i] += dt * (max(p, 0.0) if self._fuel else p)
         if rec.demand is not None:
             # A demand holds until the next one (demands come at their own rate).
             self._demand = (rec.demand.accel_x_mps2 if rec.demand.force_n is None
                             else math.nan)
         demand = self._demand
-        row = np.concatenate([[rec.t_s - self.t0, est.speed_mps, demand, out.mobility.p_x,
-                               out.mobility.p_mu, self._cum_m], out.command.torque_nm,
-                              est.slip, self._cum_j])
-        self.series.add(row)
+        torque = out.command.torque_nm
+        row = self.series.slot()
+        if row is not None:
+            n = self._n
+            row[:6] = (rec.t_s - self.t0, est.speed_mps, demand, out.mobility.p_x,
+                       out.mobility.p_mu, self._cum_m)
+            row[6:6 + n] = torque
+            row[6 + n:6 + 2 * n] = est.slip
+            row[6 + 2 * n:] = cum
         if self._fh is not None:
-            self._writer.writerow(
-                [f"{rec.t_s:.6f}", f"{est.speed_mps:.6g}", f"{demand:.6g}",
-                 f"{out.traction.total_force_n:.6g}", str(out.allocation.status),
-                 int(out.command.safe_state), f"{out.mobility.p_x:.6g}",
-                 f"{out.mobility.p_mu:.6g}", f"{out.consumption_per_km:.6g}"]
-                + [f"{x:.6g}" for x in out.command.torque_nm] + [f"{x:.6g}" for x in est.slip]
-                + [f"{x:.6g}" for x in engine])
+            # one %-format for the whole row: what csv.writer wrote, at a fraction of the
+            # cost (numbers and status names never need quoting)
+            self._fh.write(self._row_format % (
+                rec.t_s, est.speed_mps, demand, out.traction.total_force_n,
+                out.allocation.status, out.command.safe_state, out.mobility.p_x,
+                out.mobility.p_mu, out.consumption_per_km, *torque.tolist(),
+                *est.slip.tolist(), *engine))
 
     def close(self) -> None:
         if self._fh is not None:

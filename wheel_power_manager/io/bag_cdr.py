@@ -1,0 +1,321 @@
+"""CDR (ROS 2 serialization) by hand for the replay's per-cycle messages.
+
+A ``--fast`` replay decodes about two input messages and writes about seven output messages
+per control cycle; through rosbags' generic (de)serializers and the rclpy message classes
+that costs ~0.5 ms per cycle, more than the whole cycle budget.  The messages are few and
+their layouts fixed, so:
+
+- outputs are **templates**: the bytes of a message serialized once by the reference path
+  (the ``msg_adapters.ros_outputs`` encoders, serialized with the typestore), with the parts
+  that change per cycle (header stamp, the trailing float64 data) patched in;
+- inputs are parsed with ``struct`` on the **happy path only**: a parser returns ``None`` for
+  anything unusual (other byte order, new joint names, a value the adapters would reject, a
+  size mismatch) and the caller falls back to rosbags + ``msg_adapters.ros_inputs``, which
+  gives the exact result or error message.  What a parser accepts it decodes exactly as the
+  adapters do (test_replay_io compares both on every message of the test bags).
+
+Offsets are absolute in the serialized bytes; CDR aligns relative to the end of the 4-byte
+encapsulation header, hence the ``- 4`` in the alignment helpers.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import struct
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from msg_adapters.ros_inputs import (
+    MAX_ACCEL_MPS2,
+    MAX_GROUND_SPEED_MPS,
+    MAX_GYRO_RADPS,
+    MAX_WHEEL_SPEED_RADPS,
+    MAX_WHEEL_TORQUE_NM,
+)
+
+from ..core.vehicle import FloatArray
+from ..errors import BagError
+
+#: little-endian plain CDR, what every ROS 2 middleware writes on x86/ARM
+CDR_LE = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_HEADER = struct.Struct("<iII")  # stamp sec, nanosec, frame_id length (with its NUL)
+_IMU = struct.Struct("<37d")  # orientation 4, cov 9, angular velocity 3, cov 9, accel 3, cov 9
+#: what garbage bytes raise while parsing
+_GARBAGE = (struct.error, ValueError, UnicodeDecodeError, IndexError)
+_LINEAR_X_IN_ODOM = 7 + 36  # after pose.pose (7) and pose.covariance (36)
+_ODOM_DOUBLES = 7 + 36 + 6 + 36
+
+
+def _align4(pos: int) -> int:
+    return pos + (-(pos - 4) & 3)
+
+
+def _align8(pos: int) -> int:
+    return pos + (-(pos - 4) & 7)
+
+
+def stamp_bytes(t_s: float) -> bytes:
+    """builtin_interfaces/Time of ``t_s``, as ``msg_adapters.ros_outputs.time_msg`` rounds
+    it (floor seconds; non-finite → zero)."""
+    if not math.isfinite(t_s):
+        return _STAMP.pack(0, 0)
+    sec = math.floor(t_s)
+    return _STAMP.pack(sec, min(round((t_s - sec) * 1e9), 999_999_999))
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+class DoublesTemplate:
+    """A message whose only changing parts are the header stamp (optional, the first field)
+    and the float64 values that end it, e.g. a labelled Float64MultiArray, a JointState
+    with only ``effort`` set, a TwistWithCovarianceStamped."""
+
+    def __init__(self, reference: bytes, n_doubles: int, *, stamped: bool) -> None:
+        tail = 8 * n_doubles
+        if not reference.startswith(CDR_LE) or len(reference) < 4 + tail + 8 * stamped:
+            raise BagError("output template: not a little-endian CDR message of that size")
+        self._head = reference[:4] if stamped else reference[:len(reference) - tail]
+        self._mid = reference[12:len(reference) - tail] if stamped else b""
+        self._stamped = stamped
+        self.n = n_doubles
+        # The reference must be reproduced from its own parts.
+        stamp = reference[4:12] if stamped else b""
+        if self._join(stamp, reference[len(reference) - tail:]) != reference:
+            raise BagError("output template does not reproduce its reference message")
+
+    def _join(self, stamp: bytes, doubles: bytes) -> bytes:
+        return b"".join((self._head, stamp, self._mid, doubles))
+
+    def encode(self, doubles: bytes, t_s: float = math.nan) -> bytes:
+        """``doubles``: the ``n`` float64 values, little-endian (``ndarray.tobytes()``)."""
+        if len(doubles) != 8 * self.n:
+            raise BagError(f"output template expects {self.n} values, got {len(doubles) // 8}")
+        return self._join(stamp_bytes(t_s) if self._stamped else b"", doubles)
+
+
+def _string_block(text: str) -> tuple[bytes, int]:
+    """A CDR string that starts aligned: length (with the NUL), bytes, NUL, then the padding
+    that aligns what follows to 4 — and the size of that padding."""
+    raw = text.encode()
+    pad = -(len(raw) + 1) & 3
+    return _U32.pack(len(raw) + 1) + raw + b"\x00" * (1 + pad), pad
+
+
+class DiagnosticStatusEncoder:
+    """diagnostic_msgs/DiagnosticStatus with a fixed name, hardware id and keys: level byte,
+    name, message, hardware_id, then the KeyValue sequence (strings aligned to 4).
+
+    Every string starts aligned (the level byte is followed by 3 bytes of padding), so each
+    string's block, padding included, does not depend on where it is; only the message's
+    last string goes without its padding."""
+
+    #: encoded value strings kept (values repeat: status names, counts, zeros)
+    CACHE = 4096
+
+    def __init__(self, name: str, hardware_id: str, keys: Sequence[str]) -> None:
+        if not keys:
+            raise BagError("diagnostic status encoder: no keys")
+        self._name = _string_block(name)[0]
+        self._hardware_id = _string_block(hardware_id)[0] + _U32.pack(len(keys))
+        self._keys = [_string_block(k)[0] for k in keys]
+        self._blocks: dict[str, tuple[bytes, int]] = {}
+
+    def _block(self, text: str) -> tuple[bytes, int]:
+        b = self._blocks.get(text)
+        if b is None:
+            if len(self._blocks) >= self.CACHE:
+                self._blocks.clear()
+            b = self._blocks[text] = _string_block(text)
+        return b
+
+    def encode(self, level: int, message: str, values: Sequence[str]) -> bytes:
+        if len(values) != len(self._keys):
+            raise BagError(f"diagnostic status: {len(values)} values for "
+                           f"{len(self._keys)} keys")
+        blocks = [self._block(v) for v in values]
+        parts = [CDR_LE, _LEVELS[level], self._name, self._block(message)[0],
+                 self._hardware_id]
+        for k, (b, _) in zip(self._keys, blocks, strict=True):
+            parts.append(k)
+            parts.append(b)
+        out = b"".join(parts)
+        pad = blocks[-1][1]
+        return out[:len(out) - pad] if pad else out
+
+
+#: a level byte and the padding after it
+_LEVELS = tuple(bytes((i, 0, 0, 0)) for i in range(256))
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def _header(data: bytes) -> tuple[float | None, int]:
+    """(header stamp s or None when zero, position after frame_id); raises on garbage."""
+    sec, nsec, flen = _HEADER.unpack_from(data, 4)
+    end = 16 + flen
+    if flen == 0 or nsec >= 1_000_000_000 or data[end - 1] != 0:
+        raise ValueError("unusual header")
+    data[16:end - 1].decode()  # rosbags rejects a frame_id that is not UTF-8
+    stamp = None if sec == 0 and nsec == 0 else sec + nsec * 1e-9
+    return stamp, end
+
+
+def _strings_end(data: bytes, pos: int) -> int:
+    """The end of a sequence<string> starting at ``pos`` (aligned)."""
+    (count,) = _U32.unpack_from(data, pos)
+    pos += 4
+    for _ in range(count):
+        pos = _align4(pos)
+        (n,) = _U32.unpack_from(data, pos)
+        pos += 4 + n
+    if pos > len(data):
+        raise ValueError("string sequence beyond the message")
+    return pos
+
+
+def _size_ok(data: bytes, end: int) -> bool:
+    # rosbags' check: at most 3 bytes of padding after the last field
+    return end <= len(data) <= end + 3
+
+
+def _within(values: tuple[float, ...], bound: float) -> bool:
+    """All finite and within ±bound (the adapters' checks): a NaN or inf makes the sum
+    non-finite, and finite values within the bound cannot overflow it."""
+    return -bound <= min(values) and max(values) <= bound and math.isfinite(sum(values))
+
+
+class JointStateParser:
+    """sensor_msgs/JointState → (stamp, speed, torque) in wheel order, for a name list that
+    :meth:`learn` has seen accepted by ``msg_adapters.ros_inputs.JointStateDecoder``."""
+
+    def __init__(self, joint_names: Sequence[str]) -> None:
+        self.joint_names = tuple(joint_names)
+        self.n = len(self.joint_names)
+        self._names: bytes | None = None
+        self._pick: Callable[[tuple[float, ...]], tuple[float, ...]] = tuple
+        self._values: struct.Struct | None = None
+
+    def learn(self, data: bytes, names: Sequence[str]) -> None:
+        """Remember the name block of an accepted message (its bytes and the wheel order)."""
+        try:
+            if not data.startswith(CDR_LE[:2]):
+                return
+            _, pos = _header(data)
+            pos = _align4(pos)
+            end = _strings_end(data, pos)
+        except _GARBAGE:
+            return
+        index = {n: i for i, n in enumerate(names)}
+        sel = [index[j] for j in self.joint_names]
+        self._names = data[pos:end]
+        self._values = struct.Struct(f"<{len(names)}d")
+        if sel == list(range(len(names))):
+            self._pick = tuple
+        elif len(sel) == 1:
+            self._pick = lambda v: (v[sel[0]],)
+        else:
+            self._pick = operator.itemgetter(*sel)
+
+    def parse(self, data: bytes) -> tuple[float | None, FloatArray, FloatArray] | None:
+        names, values = self._names, self._values
+        if names is None or values is None or not data.startswith(CDR_LE[:2]):
+            return None
+        count = values.size // 8
+        try:
+            stamp, pos = _header(data)
+            pos = _align4(pos)
+            if data[pos:pos + len(names)] != names:
+                return None
+            pos = _align4(pos + len(names))
+            (n,) = _U32.unpack_from(data, pos)  # position: not used
+            pos += 4
+            if n:
+                pos = _align8(pos) + 8 * n
+            pos = _align4(pos)
+            (n,) = _U32.unpack_from(data, pos)
+            if n != count:
+                return None
+            pos = _align8(pos + 4)
+            velocity = values.unpack_from(data, pos)
+            pos = _align4(pos + 8 * n)
+            (n,) = _U32.unpack_from(data, pos)
+            pos += 4
+            effort = None
+            if n:
+                if n != count:
+                    return None
+                pos = _align8(pos)
+                effort = values.unpack_from(data, pos)
+                pos += 8 * n
+        except _GARBAGE:
+            return None
+        if not _size_ok(data, pos) or not _within(velocity, MAX_WHEEL_SPEED_RADPS):
+            return None
+        if effort is None:
+            torque = np.full(self.n, np.nan)
+        elif _within(effort, MAX_WHEEL_TORQUE_NM):
+            torque = np.array(self._pick(effort))
+        else:
+            return None
+        return stamp, np.array(self._pick(velocity)), torque
+
+
+def _vector(a: float, b: float, c: float, bound: float) -> FloatArray | None:
+    if abs(a) <= bound and abs(b) <= bound and abs(c) <= bound:
+        return np.array([a, b, c])
+    return None
+
+
+def parse_imu(data: bytes) -> tuple[float | None, FloatArray | None, FloatArray | None] | None:
+    """sensor_msgs/Imu → (stamp, accel or None, gyro or None) as
+    ``msg_adapters.ros_inputs.imu_to_reading`` (None on a covariance[0] of −1)."""
+    if not data.startswith(CDR_LE[:2]):
+        return None
+    try:
+        stamp, pos = _header(data)
+        pos = _align8(pos)
+        v = _IMU.unpack_from(data, pos)
+    except _GARBAGE:
+        return None
+    if not _size_ok(data, pos + _IMU.size):
+        return None
+    accel = gyro = None
+    if v[28] != -1.0:
+        accel = _vector(v[25], v[26], v[27], MAX_ACCEL_MPS2)
+        if accel is None:
+            return None
+    if v[16] != -1.0:
+        gyro = _vector(v[13], v[14], v[15], MAX_GYRO_RADPS)
+        if gyro is None:
+            return None
+    if accel is None and gyro is None:
+        return None
+    return stamp, accel, gyro
+
+
+def parse_odometry_speed(data: bytes) -> tuple[float | None, float] | None:
+    """nav_msgs/Odometry → (stamp, twist.twist.linear.x) as
+    ``msg_adapters.ros_inputs.odometry_ground_speed_mps``."""
+    if not data.startswith(CDR_LE[:2]):
+        return None
+    try:
+        stamp, pos = _header(data)
+        pos = _align4(pos)
+        (n,) = _U32.unpack_from(data, pos)  # child_frame_id
+        end = pos + 4 + n
+        if n == 0 or data[end - 1] != 0:
+            return None
+        data[pos + 4:end - 1].decode()
+        pos = _align8(end)
+        (v,) = struct.unpack_from("<d", data, pos + 8 * _LINEAR_X_IN_ODOM)
+    except _GARBAGE:
+        return None
+    if not _size_ok(data, pos + 8 * _ODOM_DOUBLES) or not abs(v) <= MAX_GROUND_SPEED_MPS:
+        return None
+    return stamp, v
