@@ -8,7 +8,11 @@ over the whole run divided by the number of steps, µs).  The machine is shared,
 percentiles are noisy; CPU time over many steps is the figure to compare runs by.  The same
 inputs are then replayed through the two big stages alone (a fresh estimator on the recorded
 frames, a fresh allocator on the recorded problems, warm-started in sequence) to give their
-CPU time per step.
+CPU time per step.  Their sum taken from the step's CPU is the "overhead" column.  The last
+three columns split one more run of Pipeline.step in situ: the CPU inside its estimator and
+allocator calls, and the rest of the step.  Each stage costs more inside the step than
+alone (it shares the caches with the other stage and the rest of the step); "overhead"
+books that extra on the pipeline, the in-situ "rest" does not.
 
 Run: ``.venv/bin/python bench/bench_pipeline.py [--steps N | --quick]``.
 """
@@ -20,7 +24,9 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -36,6 +42,7 @@ from wheel_power_manager.estimation import WheelStateEstimator
 from wheel_power_manager.pipeline import Pipeline
 
 DT_S = 0.01
+T = TypeVar("T")
 
 
 def inputs(vehicle: VehicleParams, steps: int) -> list[tuple[float, SensorFrame, Demand]]:
@@ -114,6 +121,39 @@ def cpu_step_only(vehicle: VehicleParams, steps: int) -> float:
     return (time.process_time() - c0) / (steps - warm) * 1e6
 
 
+def cpu_in_situ(vehicle: VehicleParams, steps: int) -> tuple[float, float, float]:
+    """CPU per Pipeline.step spent inside its estimator.step and allocator.allocate calls,
+    and in the rest of the step (the pipeline's own work), measured in the same run, µs.
+    The rest includes the four timer calls per step (~1-2 µs here)."""
+    terrain = uniform_terrain(load_surfaces()["concrete"], vehicle.n_wheels)
+    feed = inputs(vehicle, steps)
+    warm = steps // 10
+    pipe = Pipeline(vehicle, terrain)
+    spent = {"est": 0.0, "alloc": 0.0}
+
+    def timed(fn: Callable[..., T], key: str) -> Callable[..., T]:
+        def call(*args: Any, **kwargs: Any) -> T:
+            c0 = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[key] += time.process_time() - c0
+        return call
+
+    setattr(pipe.estimator, "step", timed(pipe.estimator.step, "est"))  # noqa: B010
+    setattr(pipe.allocator, "allocate", timed(pipe.allocator.allocate, "alloc"))  # noqa: B010
+    for t, frame, demand in feed[:warm]:
+        pipe.step(t, frame, demand)
+    spent["est"] = spent["alloc"] = 0.0
+    c0 = time.process_time()
+    for t, frame, demand in feed[warm:]:
+        pipe.step(t, frame, demand)
+    total = (time.process_time() - c0) / (steps - warm) * 1e6
+    est = spent["est"] / (steps - warm) * 1e6
+    alloc = spent["alloc"] / (steps - warm) * 1e6
+    return est, alloc, total - est - alloc
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=3000)
@@ -125,14 +165,20 @@ def main() -> int:
     print(f"Pipeline.step cost, {platform.processor() or platform.machine()}, python "
           f"{platform.python_version()}, {os.cpu_count()} cores, load average "
           f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f} (shared machine: wall times are noisy)")
+    print("overhead = CPU − est CPU − alloc CPU (stages replayed alone); in situ: CPU inside "
+          "estimator.step / allocator.allocate during Pipeline.step, and the rest of the step")
     print(f"{'wheels':>6} {'p50 µs':>8} {'p99 µs':>8} {'max µs':>8} {'CPU µs':>8} "
-          f"{'est CPU':>8} {'alloc CPU':>9}")
+          f"{'est CPU':>8} {'alloc CPU':>9} {'overhead':>8} | {'in situ: est':>12} "
+          f"{'alloc':>6} {'rest':>6}")
     for veh in (load_vehicle("hmmwv_4x4"), load_vehicle("man_10t_8x8"), sixteen_wheeler()):
         r = run(veh, args.steps)
         cpu = cpu_step_only(veh, args.steps)
+        est, alloc, rest = cpu_in_situ(veh, args.steps)
+        overhead = cpu - r["cpu_estimator"] - r["cpu_allocate"]
         print(f"{veh.n_wheels:>6} {r['wall_p50']:8.0f} {r['wall_p99']:8.0f} "
               f"{r['wall_max']:8.0f} {cpu:8.0f} {r['cpu_estimator']:8.0f} "
-              f"{r['cpu_allocate']:9.0f}")
+              f"{r['cpu_allocate']:9.0f} {overhead:8.0f} | {est:12.0f} {alloc:6.0f} "
+              f"{rest:6.0f}")
     return 0
 
 

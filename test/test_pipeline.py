@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -10,7 +12,7 @@ from hypothesis import strategies as st
 from wheel_power_manager.config import load_surfaces, load_vehicle
 from wheel_power_manager.core.terrain import uniform_terrain
 from wheel_power_manager.core.types import AllocationStatus, Demand, SensorFrame
-from wheel_power_manager.diagnostics import OK
+from wheel_power_manager.diagnostics import OK, STALE
 from wheel_power_manager.errors import InputError
 from wheel_power_manager.pipeline import Pipeline, PipelineSettings
 
@@ -170,3 +172,107 @@ def test_open_loop_replay_does_not_take_commands_as_applied_torques() -> None:
         grades[closed] = out.estimate.grade_rad
     assert abs(grades[False]) < 0.01
     assert abs(grades[True]) > abs(grades[False])
+
+
+# -- the cycle on an estimate made elsewhere (the split deployment) -----------------------------
+def test_step_from_estimate_runs_the_same_cycle_as_step() -> None:
+    """Fed the estimates that step() made, with the same wheel speeds, step_from_estimate
+    (and supply_estimate + step without a frame) give the same cycle, number for number."""
+    own, split, staged = Pipeline(V, TERRAIN), Pipeline(V, TERRAIN), Pipeline(V, TERRAIN)
+    for k in range(150):
+        t = k * DT
+        accel = 1.0 if k < 100 else -0.5
+        f = frame(t, 5.0 + 0.5 * t, accel=accel)
+        d = Demand(t_s=t, accel_x_mps2=accel) if k % 3 == 0 else None
+        if k == 60:  # a frame with one sensor out
+            f = SensorFrame(t_s=t, wheel_speed_radps=np.r_[np.nan, f.wheel_speed_radps[1:]],
+                            wheel_torque_nm=f.wheel_torque_nm, accel_mps2=f.accel_mps2,
+                            gyro_radps=f.gyro_radps, ground_speed_mps=f.ground_speed_mps)
+        a = own.step(t, f, d)
+        b = split.step_from_estimate(t, a.estimate, d, wheel_speed_radps=f.wheel_speed_radps)
+        staged.supply_estimate(t, a.estimate, wheel_speed_radps=f.wheel_speed_radps)
+        c = staged.step(t, None, d)
+        for out in (b, c):
+            assert out.estimate is a.estimate
+            assert np.array_equal(out.command.torque_nm, a.command.torque_nm)
+            assert np.array_equal(out.allocation.torque_nm, a.allocation.torque_nm)
+            assert out.balance == a.balance and out.mobility == a.mobility
+            assert [(g.name, g.level, g.message) for g in out.diagnostics] == [
+                (g.name, g.level, g.message) for g in a.diagnostics]
+    assert np.all(a.command.torque_nm != 0.0)
+
+
+def test_split_cycle_ramps_to_zero_without_estimates_or_wheel_speeds() -> None:
+    p = Pipeline(V, TERRAIN)
+    # Before any estimate: the prior, the gate holds zero.
+    out = p.step(0.0, None, Demand(t_s=0.0, accel_x_mps2=0.5))
+    assert out.command.safe_state and np.all(out.command.torque_nm == 0.0)
+    src = Pipeline(V, TERRAIN)
+    t = 0.0
+    for k in range(100):
+        t = k * DT
+        f = frame(t, 5.0 + 0.5 * t, accel=0.5)
+        est = src.step(t, f, Demand(t_s=t, accel_x_mps2=0.5)).estimate
+        out = p.step_from_estimate(t, est, Demand(t_s=t, accel_x_mps2=0.5),
+                                   wheel_speed_radps=f.wheel_speed_radps)
+    assert not out.command.safe_state and np.all(out.command.torque_nm > 0.0)
+    # Estimates keep coming but without wheel speeds (the wheel sensors fell silent).
+    for k in range(1, 20):
+        out = p.step_from_estimate(t + k * DT, est, Demand(t_s=t, accel_x_mps2=0.5))
+    assert out.command.safe_state and "wheel states stale" in out.command.reasons
+    assert np.all(out.command.torque_nm == 0.0)
+    assert any(d.name == "safety_gate" and d.level == STALE for d in out.diagnostics)
+
+
+def test_step_from_estimate_refuses_malformed_input() -> None:
+    p = Pipeline(V, TERRAIN)
+    est = drive(p, 0.1, accel=0.5).estimate
+    q = Pipeline(V, TERRAIN)
+    with pytest.raises(InputError):
+        q.step_from_estimate(float("nan"), est, None)
+    with pytest.raises(InputError):
+        q.step_from_estimate(0.0, dataclasses.replace(est, slip=np.zeros(7)), None)
+    with pytest.raises(InputError):
+        q.step_from_estimate(0.0, est, None, wheel_speed_radps=np.ones(3))
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.lists(finite_or_not, min_size=5, max_size=5),
+                          st.lists(finite_or_not, min_size=8, max_size=8), st.booleans()),
+                min_size=1, max_size=15))
+def test_garbage_estimates_never_give_bad_torques(seq: list) -> None:  # type: ignore[type-arg]
+    """An estimate from the wire can hold anything: the cycle either refuses it (InputError)
+    or commands finite torques inside the limits."""
+    p = Pipeline(V, TERRAIN)
+    base = p.step(0.0, None, None).estimate
+    for k, (scalars, row, send_speeds) in enumerate(seq):
+        t = (k + 1) * DT
+        speed, grade, load, radius, mu = scalars
+        est = dataclasses.replace(
+            base, speed_mps=speed, grade_rad=grade, slip=np.array(row),
+            normal_load_n=base.normal_load_n * (1.0 if not np.isfinite(load) else 0.0) + load,
+            rolling_radius_m=np.full(8, radius), friction_peak=np.full(8, mu),
+            wheel_valid=np.ones(8, dtype=bool))
+        try:
+            out = p.step_from_estimate(t, est, Demand(t_s=t, accel_x_mps2=0.5),
+                                       wheel_speed_radps=np.array(row) if send_speeds else None)
+        except InputError:
+            continue
+        c = out.command.torque_nm
+        assert np.all(np.isfinite(c))
+        assert np.all(c <= V.max_torque_nm) and np.all(c >= V.min_torque_nm)
+
+
+def test_step_from_estimate_converts_other_dtypes() -> None:
+    src = Pipeline(V, TERRAIN)
+    est = drive(src, 0.3, accel=0.5).estimate
+    odd = dataclasses.replace(est, slip=est.slip.astype(np.float32),
+                              normal_load_n=est.normal_load_n.tolist(),
+                              wheel_valid=est.wheel_valid.astype(int))
+    speeds = frame(0.3, 5.0).wheel_speed_radps
+    a = Pipeline(V, TERRAIN).step_from_estimate(0.3, est, Demand(t_s=0.3, accel_x_mps2=0.5),
+                                                wheel_speed_radps=speeds)
+    b = Pipeline(V, TERRAIN).step_from_estimate(0.3, odd, Demand(t_s=0.3, accel_x_mps2=0.5),
+                                                wheel_speed_radps=speeds)
+    np.testing.assert_allclose(b.command.torque_nm, a.command.torque_nm, rtol=1e-6)
+    assert np.any(a.command.torque_nm > 0.0)

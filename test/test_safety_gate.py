@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wheel_power_manager.config import load_vehicle
+from wheel_power_manager.core.types import TorqueCommand
 from wheel_power_manager.errors import InputError
 from wheel_power_manager.safety import GateSettings, SafetyGate
 
@@ -20,9 +21,11 @@ def gate() -> SafetyGate:
     return SafetyGate(V, GS)
 
 
-def run(g: SafetyGate, target: np.ndarray, steps: int, t0: float = 0.0, **kw: bool) -> list:
+def run(g: SafetyGate, target: np.ndarray, steps: int, t0: float = 0.0,
+        **kw: bool) -> list[TorqueCommand]:
     fresh = {"wheel_fresh": True, "demand_fresh": True} | kw
-    return [g.apply(t0 + DT * (k + 1), target, **fresh) for k in range(steps)]
+    return [g.apply(t0 + DT * (k + 1), target, wheel_fresh=fresh["wheel_fresh"],
+                    demand_fresh=fresh["demand_fresh"]) for k in range(steps)]
 
 
 def test_ramp_up_is_slow_and_exact() -> None:

@@ -3,25 +3,27 @@
 This is the whole control path, and it runs in one process with no DDS hop: the ROS nodes,
 the simulator, bag replay and the benchmarks all call :meth:`Pipeline.step`.  The clock is
 the caller's (``t_s``); nothing here reads time or does I/O.
+
+The split deployment estimates in another process: :meth:`Pipeline.step_from_estimate` (or
+:meth:`Pipeline.supply_estimate` followed by ``step(t_s, None, demand)``) runs the same cycle
+on an estimate made elsewhere.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
+import numpy.typing as npt
 
 from .allocation import AllocatorSettings, build_problem, make_allocator
-from .core.dynamics import TractionDemand, required_traction
-from .core.efficiency import (
-    MobilityIndices,
-    PowerBalance,
-    consumption_per_km,
-    mobility_indices,
-    power_balance,
-)
+from .core.dynamics import TractionDemand, rolling_resistance_sum_n, traction_from_rolling_sum
+from .core.efficiency import MobilityIndices, PowerBalance
+from .core.jit import kernel
 from .core.terrain import TerrainSpec
 from .core.types import (
+    AllocationProblem,
     AllocationResult,
     AllocationStatus,
     Demand,
@@ -34,7 +36,14 @@ from .diagnostics import ERROR, OK, STALE, WARN, Diagnostic
 from .errors import InputError, WpmError
 from .estimation import EstimatorSettings, WheelStateEstimator
 from .estimation.fallback import prior_estimate
+from .monitor import CycleMonitor
 from .safety import GateSettings, SafetyGate
+
+# The usual cycle's diagnostics are the same every time: one immutable record each.
+_ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
+_GATE_OK = Diagnostic("safety_gate", OK, "torque enabled")
+_ALLOCATION_LEVEL = {AllocationStatus.OPTIMAL: OK, AllocationStatus.BASELINE: OK,
+                     AllocationStatus.SATURATED: WARN}
 
 
 @dataclass(frozen=True)
@@ -90,15 +99,30 @@ class Pipeline:
         self.allocator = make_allocator(self.settings.strategy, vehicle.n_wheels,
                                         self.settings.allocator)
         self.gate = SafetyGate(vehicle, self.settings.gate)
-        self._f = terrain.rolling_resistance
-        self._tire = (terrain.tire_b, terrain.tire_c, terrain.tire_e)
+        self._n = vehicle.n_wheels
+        self._f = np.array(terrain.rolling_resistance, dtype=float)
+        self._monitor = CycleMonitor(vehicle, self._f)
         self._demand: Demand | None = None
         self._demand_rx_t_s = -np.inf
         self._wheel_rx_t_s = -np.inf
         self._last_t_s: float | None = None
         self._estimate: Estimate | None = None
+        #: an estimate arrived since the last cycle (its diagnostic goes out with the next)
+        self._new_estimate = False
         self._prior = prior_estimate(vehicle, terrain, ())
         self._wheel_speed: FloatArray | None = None
+        #: "a1_left,a2_left" for each pattern of saturated wheels seen so far
+        self._saturated_text: dict[bytes, str] = {}
+        # The vehicle's and the terrain's part of every allocation problem (efficiencies,
+        # limits masked to the driven wheels, y, tyre constants), made once by build_problem
+        # (29 µs a call for 8 wheels); each cycle puts copies of the estimate's arrays next to
+        # it.  The problem is a frozen record that nothing downstream writes into, so the
+        # cycles share the constant arrays.
+        self._problem_base = build_problem(
+            vehicle, speed_mps=0.0, required_force_n=0.0,
+            normal_load_n=self._prior.normal_load_n, friction=self._prior.friction_peak,
+            tire_b=terrain.tire_b, tire_c=terrain.tire_c, tire_e=terrain.tire_e,
+            rolling_radius_m=self._prior.rolling_radius_m)
 
     @property
     def period_s(self) -> float:
@@ -113,9 +137,53 @@ class Pipeline:
                              safe_state=True, reasons=("shutdown",))
 
     def step(self, t_s: float, frame: SensorFrame | None, demand: Demand | None) -> CycleOutput:
-        """Run one control cycle at ``t_s`` (s, caller's clock)."""
+        """Run one control cycle at ``t_s`` (s, caller's clock).  ``frame`` None: no new
+        sensor data (the watchdog); the cycle runs on the newest estimate."""
+        diags = self._take_inputs(t_s, demand)
+        if frame is not None:
+            applied = self.gate.last_torque_nm if self.settings.closed_loop else None
+            estimate = self.estimator.step(frame, applied_torque_nm=applied)
+            self._accept_estimate(frame.t_s, estimate, frame.wheel_speed_radps)
+        return self._cycle(t_s, diags)
+
+    def supply_estimate(self, t_s: float, estimate: Estimate,
+                        wheel_speed_radps: FloatArray | None = None) -> None:
+        """Take an estimate made elsewhere (the split deployment's estimator node) in place
+        of this pipeline's estimator; the next :meth:`step` runs on it.
+
+        ``t_s``: when it arrived (s, this pipeline's clock).  ``wheel_speed_radps``: the
+        newest measured wheel speeds (rad/s, NaN where stale; None: none): as a frame's
+        speeds do in :meth:`step`, they make the wheel states fresh (where the estimate also
+        holds the wheel valid) and set the gate's power limit.  Raises InputError on a
+        non-finite ``t_s`` or arrays that are not one value per wheel.
+        """
+        if not math.isfinite(t_s):
+            raise InputError(f"Pipeline.supply_estimate: t_s is not finite ({t_s})")
+        # The compiled stages take float64 (and bool) arrays only: anything else that came
+        # in (float32 from a recording, integers, lists) is converted once here.
+        e = estimate
+        if not (all(isinstance(a, np.ndarray) and a.dtype == np.float64
+                    for a in (e.slip, e.normal_load_n, e.rolling_radius_m, e.friction_peak))
+                and isinstance(e.wheel_valid, np.ndarray) and e.wheel_valid.dtype == np.bool_):
+            estimate = replace(
+                e, slip=np.asarray(e.slip, dtype=float),
+                normal_load_n=np.asarray(e.normal_load_n, dtype=float),
+                rolling_radius_m=np.asarray(e.rolling_radius_m, dtype=float),
+                friction_peak=np.asarray(e.friction_peak, dtype=float),
+                wheel_valid=np.asarray(e.wheel_valid, dtype=bool))
+        self._accept_estimate(t_s, estimate, wheel_speed_radps)
+
+    def step_from_estimate(self, t_s: float, estimate: Estimate, demand: Demand | None, *,
+                           wheel_speed_radps: FloatArray | None = None) -> CycleOutput:
+        """One control cycle on an estimate made elsewhere: :meth:`supply_estimate`, then
+        the same cycle as :meth:`step` from the inverse dynamics on."""
+        self.supply_estimate(t_s, estimate, wheel_speed_radps)
+        return self.step(t_s, None, demand)
+
+    # -- pieces of the cycle -------------------------------------------------------------------
+    def _take_inputs(self, t_s: float, demand: Demand | None) -> list[Diagnostic]:
         diags: list[Diagnostic] = []
-        if not np.isfinite(t_s):
+        if not math.isfinite(t_s):
             raise InputError(f"Pipeline.step: t_s is not finite ({t_s})")
         if self._last_t_s is not None and t_s < self._last_t_s:
             diags.append(Diagnostic("inputs", WARN, f"time went backwards by "
@@ -123,16 +191,22 @@ class Pipeline:
         self._last_t_s = t_s if self._last_t_s is None else max(t_s, self._last_t_s)
         if demand is not None:
             self._take_demand(t_s, demand, diags)
-        if frame is not None:
-            self._take_frame(frame, diags)
+        return diags
+
+    def _cycle(self, t_s: float, diags: list[Diagnostic]) -> CycleOutput:
+        """Everything after the estimator: inverse dynamics, allocation, gate, monitor."""
         estimate = self._estimate
         if estimate is None:
             # Nothing heard yet: the prior (standstill, static loads, no wheel valid).  The
             # estimator is not stepped with an empty frame, which would make it start from
             # nothing and then distrust the first real wheel speeds.
             estimate = self._prior
-        wheel_age_s = t_s - self._wheel_rx_t_s
-        wheel_fresh = wheel_age_s <= self.settings.stale_wheel_periods * self.period_s
+        if self._new_estimate:
+            self._new_estimate = False
+            diags.append(Diagnostic("estimator", WARN, "; ".join(estimate.warnings))
+                         if estimate.warnings else _ESTIMATOR_OK)
+        wheel_fresh = (t_s - self._wheel_rx_t_s
+                       <= self.settings.stale_wheel_periods * self.period_s)
         demand_fresh = (t_s - self._demand_rx_t_s) <= self.settings.stale_demand_s
 
         traction = self._traction(estimate)
@@ -143,17 +217,18 @@ class Pipeline:
             level = STALE if not (wheel_fresh and demand_fresh) else ERROR
             diags.append(Diagnostic("safety_gate", level, "; ".join(command.reasons)))
         else:
-            diags.append(Diagnostic("safety_gate", OK, "torque enabled"))
-        balance, mobility, consumption = self._monitor(estimate, traction, command)
+            diags.append(_GATE_OK)
+        balance, mobility, consumption = self._monitor.evaluate(
+            estimate, command.torque_nm, traction.resistance_n, self.gate.max_torque_nm)
         return CycleOutput(t_s=t_s, estimate=estimate, traction=traction, allocation=allocation,
                            command=command, balance=balance, mobility=mobility,
                            consumption_per_km=consumption, diagnostics=tuple(diags))
 
-    # -- pieces of the cycle -------------------------------------------------------------------
     def _take_demand(self, t_s: float, demand: Demand, diags: list[Diagnostic]) -> None:
-        vals = [demand.accel_x_mps2, demand.yaw_accel_radps2]
-        vals += [v for v in (demand.force_n, demand.yaw_moment_nm) if v is not None]
-        if not all(np.isfinite(v) for v in vals):
+        force, yaw = demand.force_n, demand.yaw_moment_nm
+        if not (math.isfinite(demand.accel_x_mps2) and math.isfinite(demand.yaw_accel_radps2)
+                and (force is None or math.isfinite(force))
+                and (yaw is None or math.isfinite(yaw))):
             diags.append(Diagnostic("demand", ERROR, "demand rejected: not finite"))
             return
         self._demand = demand
@@ -161,28 +236,35 @@ class Pipeline:
         # from another clock.
         self._demand_rx_t_s = t_s
 
-    def _take_frame(self, frame: SensorFrame, diags: list[Diagnostic]) -> None:
-        applied = self.gate.last_torque_nm if self.settings.closed_loop else None
-        estimate = self.estimator.step(frame, applied_torque_nm=applied)
+    def _accept_estimate(self, rx_t_s: float, estimate: Estimate,
+                         wheel_speed_radps: FloatArray | None) -> None:
+        n = self._n
+        # The compiled stages index these without bounds checks.
+        if not (estimate.slip.shape == estimate.normal_load_n.shape
+                == estimate.rolling_radius_m.shape == estimate.friction_peak.shape
+                == estimate.wheel_valid.shape == (n,)):
+            raise InputError(f"estimate: per-wheel arrays must have {n} values")
         self._estimate = estimate
-        speeds = np.asarray(frame.wheel_speed_radps, dtype=float)
-        if np.any(np.isfinite(speeds) & estimate.wheel_valid):
-            self._wheel_rx_t_s = frame.t_s
-            finite = np.isfinite(speeds)
-            self._wheel_speed = (speeds.copy() if bool(finite.all())
-                                 else np.where(finite, speeds, 0.0))
-        if estimate.warnings:
-            diags.append(Diagnostic("estimator", WARN, "; ".join(estimate.warnings)))
-        else:
-            diags.append(Diagnostic("estimator", OK, "all wheels valid"))
+        self._new_estimate = True
+        if wheel_speed_radps is None:
+            return
+        speeds = np.asarray(wheel_speed_radps, dtype=float)
+        if speeds.shape != (n,):
+            raise InputError(f"{speeds.shape} wheel speeds for {n} wheels")
+        usable = np.empty(n)
+        if usable_wheel_speeds(speeds, estimate.wheel_valid, usable):
+            self._wheel_rx_t_s = rx_t_s
+            self._wheel_speed = usable
 
     def _traction(self, estimate: Estimate) -> TractionDemand:
         d = self._demand
         accel = d.accel_x_mps2 if d is not None else 0.0
         yaw_acc = d.yaw_accel_radps2 if d is not None else 0.0
-        loads = np.where(np.isfinite(estimate.normal_load_n), estimate.normal_load_n, 0.0)
-        traction = required_traction(self.vehicle, estimate.speed_mps, accel, loads, self._f,
-                                     grade_rad=estimate.grade_rad, yaw_accel_radps2=yaw_acc)
+        # A wheel without a finite load estimate carries no rolling resistance.
+        rolling = rolling_resistance_sum_n(self._f, estimate.normal_load_n)
+        traction = traction_from_rolling_sum(self.vehicle, estimate.speed_mps, accel, rolling,
+                                             grade_rad=estimate.grade_rad,
+                                             yaw_accel_radps2=yaw_acc)
         if d is not None and d.force_n is not None:
             yaw = d.yaw_moment_nm if d.yaw_moment_nm is not None else 0.0
             traction = TractionDemand(total_force_n=d.force_n, inertia_force_n=d.force_n
@@ -196,13 +278,18 @@ class Pipeline:
         d = self._demand
         yaw = None
         if d is not None and (d.yaw_moment_nm is not None or d.yaw_accel_radps2 != 0.0):
-            yaw = traction.yaw_moment_nm
-        problem = build_problem(
-            self.vehicle, speed_mps=estimate.speed_mps, required_force_n=traction.total_force_n,
-            normal_load_n=estimate.normal_load_n, friction=estimate.friction_peak,
-            tire_b=self._tire[0], tire_c=self._tire[1], tire_e=self._tire[2],
-            rolling_radius_m=estimate.rolling_radius_m, yaw_moment_nm=yaw,
-            previous_torque_nm=self.gate.last_torque_nm,
+            yaw = float(traction.yaw_moment_nm)
+        base = self._problem_base
+        problem = AllocationProblem(
+            speed_mps=float(estimate.speed_mps), required_force_n=float(traction.total_force_n),
+            normal_load_n=np.array(estimate.normal_load_n, dtype=float),
+            friction=np.array(estimate.friction_peak, dtype=float),
+            tire_b=base.tire_b, tire_c=base.tire_c, tire_e=base.tire_e,
+            rolling_radius_m=np.array(estimate.rolling_radius_m, dtype=float),
+            efficiency_positive=base.efficiency_positive,
+            efficiency_negative=base.efficiency_negative, max_torque_nm=base.max_torque_nm,
+            min_torque_nm=base.min_torque_nm, max_power_w=base.max_power_w, y_m=base.y_m,
+            yaw_moment_nm=yaw, previous_torque_nm=self.gate.last_torque_nm,
             max_torque_step_nm=self.gate.max_step_up_nm(self.period_s),
             wheel_speed_radps=self._wheel_speed)
         try:
@@ -219,38 +306,45 @@ class Pipeline:
                 saturated=np.zeros(n, dtype=bool), slip_loss_w=0.0, driveline_loss_w=0.0,
                 slip_efficiency=1.0, driveline_efficiency=1.0, solve_time_us=0.0,
                 iterations=0, p_x=float("nan"), p_mu=float("nan"), message=str(exc))
-        level = {AllocationStatus.OPTIMAL: OK, AllocationStatus.BASELINE: OK,
-                 AllocationStatus.SATURATED: WARN}.get(result.status, ERROR)
         msg = f"{result.status.value}: unallocated {result.unallocated_force_n:.0f} N"
         if result.message:
             msg += f" ({result.message})"
-        diags.append(Diagnostic("allocator", level, msg, (
+        saturated = self._saturated_names(result.saturated)
+        diags.append(Diagnostic("allocator", _ALLOCATION_LEVEL.get(result.status, ERROR), msg, (
             ("solve_time_us", f"{result.solve_time_us:.1f}"),
             ("iterations", str(result.iterations)),
-            ("saturated_wheels", ",".join(self.vehicle.wheel_names[i]
-                                          for i in np.flatnonzero(result.saturated))))))
+            ("saturated_wheels", saturated))))
         return result
 
-    def _monitor(self, estimate: Estimate, traction: TractionDemand, command: TorqueCommand
-                 ) -> tuple[PowerBalance, MobilityIndices, float]:
-        v = self.vehicle
-        r = np.where(np.isfinite(estimate.rolling_radius_m), estimate.rolling_radius_m,
-                     v.rolling_radius_m)
-        force = command.torque_nm / r
-        # The slip estimate can be anything on a spinning or locked wheel; the efficiency
-        # formulas need s < 1 (finite theoretical speed).
-        slip = estimate.slip
-        if not np.isfinite(slip).all():
-            slip = np.nan_to_num(slip, nan=0.0)
-        slip = np.minimum(np.maximum(slip, -0.99), 0.99)
-        # A tyre's slip always has the sign of its force, so its slip loss F V s/(1 − s) is
-        # never negative; an estimated slip of the other sign (noise, a radius error) would
-        # book a slip *gain* and push η_δ above 1.  Such a wheel is booked with zero slip.
-        slip = np.where(slip * force >= 0.0, slip, 0.0)
-        loads = np.where(np.isfinite(estimate.normal_load_n), estimate.normal_load_n, 0.0)
-        balance = power_balance(force, slip, estimate.speed_mps, self._f * loads,
-                                v.efficiency_positive, v.efficiency_negative, v.energy)
-        mobility = mobility_indices(traction.resistance_n, loads, estimate.friction_peak,
-                                    self.gate.max_torque_nm, r)
-        return balance, mobility, consumption_per_km(balance.engine_w, estimate.speed_mps,
-                                                     v.energy)
+
+    def _saturated_names(self, saturated: npt.NDArray[np.bool_]) -> str:
+        # Few patterns recur cycle after cycle: the text is made once per pattern.
+        key = np.asarray(saturated, dtype=bool).tobytes()
+        text = self._saturated_text.get(key)
+        if text is None:
+            names = self.vehicle.wheel_names
+            text = ",".join(names[i] for i in np.flatnonzero(saturated))
+            if len(self._saturated_text) < 1024:  # bounded, whatever the allocator reports
+                self._saturated_text[key] = text
+        return text
+
+
+_IN = "Array(float64, 1, 'A', readonly=True)"
+
+
+@kernel(f"boolean({_IN}, Array(boolean, 1, 'A', readonly=True), float64[:])")
+def usable_wheel_speeds(speed_radps: npt.NDArray[np.float64], valid: npt.NDArray[np.bool_],
+                        out_radps: npt.NDArray[np.float64]) -> bool:
+    """``out_radps`` = the speeds with 0 where not finite (what the gate and the allocator
+    get); True when at least one wheel has a finite speed and a valid state, i.e. when the
+    wheel states count as fresh."""
+    n = out_radps.shape[0]
+    if speed_radps.shape[0] != n or valid.shape[0] != n:
+        raise InputError("usable_wheel_speeds: one speed and one flag per wheel needed")
+    any_usable = False
+    for i in range(n):
+        w = speed_radps[i]
+        finite = np.isfinite(w)
+        out_radps[i] = w if finite else 0.0
+        any_usable = any_usable or (finite and valid[i])
+    return any_usable

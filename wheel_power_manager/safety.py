@@ -17,10 +17,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
+from .core.jit import kernel
 from .core.types import TorqueCommand
 from .core.vehicle import FloatArray, VehicleParams
 from .errors import InputError
+
+#: stands in for the wheel speeds when none are known (the kernel does not read it then)
+_NO_SPEEDS = np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -47,7 +52,8 @@ class SafetyGate:
         self.settings = settings or GateSettings()
         self._n = vehicle.n_wheels
         self._max_power_w = np.array(vehicle.max_power_w, dtype=float)
-        self._max_power_list: list[float] = self._max_power_w.tolist()
+        self._step_up_key: tuple[float, float] | None = None
+        self._step_up = np.zeros(self._n)
         self.set_limits(np.array(vehicle.min_torque_nm, dtype=float),
                         np.array(vehicle.max_torque_nm, dtype=float))
         self._last = np.zeros(self._n)
@@ -58,8 +64,10 @@ class SafetyGate:
     # -- configuration ---------------------------------------------------------------------
     def set_limits(self, min_torque_nm: FloatArray, max_torque_nm: FloatArray) -> None:
         """Change the absolute limits at run time (validated: finite, min ≤ 0 ≤ max)."""
-        lo = np.asarray(min_torque_nm, dtype=float)
-        hi = np.asarray(max_torque_nm, dtype=float)
+        # Copies: the kernel reads these every cycle, so a caller's later edit of its own
+        # array must not reach them unvalidated.
+        lo = np.array(min_torque_nm, dtype=float)
+        hi = np.array(max_torque_nm, dtype=float)
         if lo.shape != (self._n,) or hi.shape != (self._n,):
             raise InputError(f"torque limits need {self._n} values each")
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -70,10 +78,7 @@ class SafetyGate:
         self._max = hi
         # Full scale for the rate limits: the larger of the two directions per wheel.
         self._full_scale = np.maximum(np.maximum(hi, -lo), 1e-9)
-        # The same as Python floats for the per-wheel loop of apply().
-        self._min_list: list[float] = lo.tolist()
-        self._max_list: list[float] = hi.tolist()
-        self._full_scale_list: list[float] = self._full_scale.tolist()
+        self._step_up_key = None
 
     def set_rates(self, ramp_up_time_s: float, ramp_down_time_s: float) -> None:
         """Change the rate limits at run time (validated like :class:`GateSettings`)."""
@@ -87,7 +92,6 @@ class SafetyGate:
         if p.shape != (self._n,) or not np.all(np.isfinite(p)) or np.any(p <= 0.0):
             raise InputError(f"power limits need {self._n} finite values > 0")
         self._max_power_w = p.copy()
-        self._max_power_list = p.tolist()
 
     @property
     def max_power_w(self) -> FloatArray:
@@ -104,7 +108,13 @@ class SafetyGate:
     def max_step_up_nm(self, dt_s: float) -> FloatArray:
         """How much a torque may grow in magnitude in ``dt_s`` (the allocator's rate limit)."""
         dt = min(max(dt_s, 0.0), self.settings.max_dt_s)
-        return np.asarray(self._full_scale * dt / self.settings.ramp_up_time_s, dtype=float)
+        # The pipeline asks every cycle with the same period: keep the array until the
+        # period, the rate or the limits change.
+        key = (dt, self.settings.ramp_up_time_s)
+        if key != self._step_up_key:
+            self._step_up = self._full_scale * dt / self.settings.ramp_up_time_s
+            self._step_up_key = key
+        return self._step_up.copy()
 
     # -- e-stop ------------------------------------------------------------------------------
     def set_emergency_stop(self, active: bool, reason: str = "") -> None:
@@ -129,23 +139,20 @@ class SafetyGate:
     def apply(self, t_s: float, torque_nm: FloatArray, *, wheel_fresh: bool, demand_fresh: bool,
               wheel_speed_radps: FloatArray | None = None) -> TorqueCommand:
         """Gate one cycle's requested torques into the command that goes out."""
-        reasons: list[str] = []
+        n = self._n
         target = np.asarray(torque_nm, dtype=float)
-        if target.shape != (self._n,):
-            reasons.append(f"allocator gave {target.shape} torques for {self._n} wheels")
-            target = np.zeros(self._n)
-        finite = np.isfinite(target)
-        bad_any = not bool(finite.all())
-        if bad_any:
-            reasons.append(f"non-finite torque requested on wheels "
-                           f"{np.flatnonzero(~finite).tolist()}")
-        if not wheel_fresh:
-            reasons.append("wheel states stale")
-        if not demand_fresh:
-            reasons.append("demand stale")
-        if self._estop:
-            reasons.append(self._estop_reason or "emergency stop")
-        safe_state = (not wheel_fresh) or (not demand_fresh) or self._estop or bad_any
+        wrong_shape = target.shape != (n,)
+        if wrong_shape:
+            target = np.zeros(n)
+        if wheel_speed_radps is None:
+            speeds = _NO_SPEEDS
+        else:
+            speeds = np.asarray(wheel_speed_radps, dtype=float)
+            # The kernel indexes without bounds checks: the length is checked here.
+            if speeds.shape != (n,):
+                raise InputError(f"SafetyGate.apply: {speeds.shape} wheel speeds for {n} "
+                                 "wheels")
+        stale_or_stop = (not wheel_fresh) or (not demand_fresh) or self._estop
         if self._last_t_s is None or not math.isfinite(t_s):
             dt = self.settings.max_dt_s
         else:
@@ -154,55 +161,94 @@ class SafetyGate:
             dt = min(max(t_s - self._last_t_s, 0.0), self.settings.max_dt_s)
         if math.isfinite(t_s):
             self._last_t_s = t_s if self._last_t_s is None else max(self._last_t_s, t_s)
-        # Per wheel on Python floats: on a handful of wheels that is several times cheaper
-        # than the two dozen numpy calls the same logic takes on arrays.
-        n = self._n
-        want = [0.0] * n if safe_state else target.tolist()
-        if wheel_speed_radps is None:
-            caps = [math.inf] * n
+        # Limits, power cap and rate limit in one compiled pass; the new command is written
+        # over the last one in place.
+        n_bad = gate_kernel(target, stale_or_stop, speeds, wheel_speed_radps is not None,
+                            self._max_power_w, self._min, self._max, self._full_scale,
+                            self._last, dt, self.settings.ramp_up_time_s,
+                            self.settings.ramp_down_time_s)
+        safe_state = stale_or_stop or n_bad > 0
+        reasons: tuple[str, ...] = ()
+        if safe_state or wrong_shape:
+            reasons = self._reasons(torque_nm, target, wrong_shape, n_bad, wheel_fresh,
+                                    demand_fresh)
+        return TorqueCommand(t_s=float(t_s), torque_nm=self._last.copy(), safe_state=safe_state,
+                             reasons=reasons)
+
+    def _reasons(self, torque_nm: FloatArray, target: FloatArray, wrong_shape: bool,
+                 n_bad: int, wheel_fresh: bool, demand_fresh: bool) -> tuple[str, ...]:
+        reasons: list[str] = []
+        if wrong_shape:
+            reasons.append(f"allocator gave {np.shape(torque_nm)} torques for {self._n} wheels")
+        if n_bad:
+            reasons.append(f"non-finite torque requested on wheels "
+                           f"{np.flatnonzero(~np.isfinite(target)).tolist()}")
+        if not wheel_fresh:
+            reasons.append("wheel states stale")
+        if not demand_fresh:
+            reasons.append("demand stale")
+        if self._estop:
+            reasons.append(self._estop_reason or "emergency stop")
+        return tuple(reasons)
+
+
+# Inputs are typed read-only so read-only arrays (the vehicle's) are taken as they are.
+_IN = "Array(float64, 1, 'A', readonly=True)"
+
+
+@kernel(f"int64({_IN}, boolean, {_IN}, boolean, {_IN}, {_IN}, {_IN}, {_IN}, float64[:], "
+        "float64, float64, float64)")
+def gate_kernel(target: npt.NDArray[np.float64], stale_or_stop: bool,
+                wheel_speed_radps: npt.NDArray[np.float64], has_speeds: bool,
+                max_power_w: npt.NDArray[np.float64], min_torque_nm: npt.NDArray[np.float64],
+                max_torque_nm: npt.NDArray[np.float64], full_scale_nm: npt.NDArray[np.float64],
+                last_nm: npt.NDArray[np.float64], dt_s: float, ramp_up_time_s: float,
+                ramp_down_time_s: float) -> int:
+    """Absolute and power limits on ``target``, then the rate limit from ``last_nm``, which
+    is overwritten with the result.  The target is zero for every wheel when
+    ``stale_or_stop`` or when any target is non-finite; returns how many were non-finite.
+    All arrays have one entry per wheel (``wheel_speed_radps`` only when ``has_speeds``)."""
+    n = last_nm.shape[0]
+    # No bounds checks in compiled code: every per-wheel array must have n entries.
+    if (target.shape[0] != n or max_power_w.shape[0] != n or min_torque_nm.shape[0] != n
+            or max_torque_nm.shape[0] != n or full_scale_nm.shape[0] != n
+            or (has_speeds and wheel_speed_radps.shape[0] != n)):
+        raise InputError("gate_kernel: every per-wheel array needs one entry per wheel")
+    n_bad = 0
+    for i in range(n):
+        if not np.isfinite(target[i]):
+            n_bad += 1
+    to_zero = stale_or_stop or n_bad > 0
+    # Within a hair of the step (clock round-off in dt), land exactly on the target: a
+    # ramp to zero must end at 0.0, not at 1e-13.
+    tol = 1.0 + 1e-6
+    for i in range(n):
+        lo = min_torque_nm[i]
+        hi = max_torque_nm[i]
+        t = 0.0 if to_zero else target[i]
+        t = min(max(t, lo), hi)
+        if has_speeds:
+            w = abs(wheel_speed_radps[i])
+            # |T ω| ≤ P_max; no cap at (near) standstill or on a speed that is not a number.
+            if np.isfinite(w) and w > 1e-6:
+                cap = max_power_w[i] / w
+                t = min(max(t, -cap), cap)
+        last = last_nm[i]
+        full = full_scale_nm[i]
+        # Moving away from zero (same sign, larger magnitude) is limited by the up rate;
+        # anything towards zero by the down rate.  A sign change goes through zero first.
+        same_side = np.sign(t) * np.sign(last) >= 0.0
+        if same_side and abs(t) > abs(last):
+            up = full * dt_s / ramp_up_time_s
+            step = t - last
+            val = t if abs(step) <= up * tol else last + min(max(step, -up), up)
         else:
-            caps = [p / abs(w) if math.isfinite(w) and abs(w) > 1e-6 else math.inf
-                    for p, w in zip(self._max_power_list,
-                                    np.asarray(wheel_speed_radps, dtype=float).tolist(),
-                                    strict=True)]
-        out = self._rate_limit(want, caps, dt)
-        self._last = out
-        return TorqueCommand(t_s=float(t_s), torque_nm=out.copy(), safe_state=safe_state,
-                             reasons=tuple(reasons))
-
-    def _rate_limit(self, target: list[float], power_cap: list[float],
-                    dt_s: float) -> FloatArray:
-        """Absolute and power limits on ``target``, then the rate limit from the last
-        command; one wheel at a time on Python floats."""
-        ramp_up = self.settings.ramp_up_time_s
-        ramp_down = self.settings.ramp_down_time_s
-        # Within a hair of the step (clock round-off in dt), land exactly on the target: a
-        # ramp to zero must end at 0.0, not at 1e-13.
-        tol = 1.0 + 1e-6
-        out: list[float] = []
-        for t, last, cap, lo, hi, full in zip(target, self._last.tolist(), power_cap,
-                                              self._min_list, self._max_list,
-                                              self._full_scale_list, strict=True):
-            t = min(max(t, lo), hi)
-            t = min(max(t, -cap), cap)
-            # Moving away from zero (same sign, larger magnitude) is limited by the up rate;
-            # anything towards zero by the down rate.  A sign change goes through zero first.
-            same_side = _sign(t) * _sign(last) >= 0.0
-            if same_side and abs(t) > abs(last):
-                up = full * dt_s / ramp_up
-                step = t - last
-                val = t if abs(step) <= up * tol else last + min(max(step, -up), up)
-            else:
-                down = full * dt_s / ramp_down
-                shrink_to = t if same_side else 0.0
-                step = shrink_to - last
-                val = (shrink_to if abs(step) <= down * tol
-                       else last + min(max(step, -down), down))
-            # Never beyond the absolute limits, whatever the previous command was (the
-            # limits may have been lowered at run time).
-            out.append(min(max(val, lo), hi))
-        return np.array(out, dtype=float)
-
-
-def _sign(x: float) -> float:
-    return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0
+            down = full * dt_s / ramp_down_time_s
+            shrink_to = t if same_side else 0.0
+            step = shrink_to - last
+            val = (shrink_to if abs(step) <= down * tol
+                   else last + min(max(step, -down), down))
+        # Never beyond the absolute limits, whatever the previous command was (the limits
+        # may have been lowered at run time).
+        last_nm[i] = min(max(val, lo), hi)
+    return n_bad

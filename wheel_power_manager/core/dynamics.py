@@ -3,12 +3,15 @@ circumferential force (and yaw moment) the wheels must develop."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
+from .jit import kernel
 from .vehicle import GRAVITY_MPS2, VehicleParams
 
 
@@ -45,10 +48,6 @@ def required_traction(vehicle: VehicleParams, speed_mps: float, accel_x_mps2: fl
     needed to start moving in the demanded direction (sign of a_x).  The yaw moment is the
     rigid-body demand ``I_z ψ̈``; tyre side forces are not modelled here.
     """
-    for name, val in (("speed_mps", speed_mps), ("accel_x_mps2", accel_x_mps2),
-                      ("grade_rad", grade_rad), ("yaw_accel_radps2", yaw_accel_radps2)):
-        if not np.isfinite(val):
-            raise InputError(f"required_traction: {name} is not finite ({val})")
     rz = np.asarray(normal_load_n, dtype=float)
     f = np.asarray(rolling_resistance, dtype=float)
     if rz.shape != (vehicle.n_wheels,) or f.shape not in ((), (vehicle.n_wheels,)):
@@ -56,17 +55,57 @@ def required_traction(vehicle: VehicleParams, speed_mps: float, accel_x_mps2: fl
                          f"normal_load {rz.shape}, rolling_resistance {f.shape}")
     if not (np.all(np.isfinite(rz)) and np.all(np.isfinite(f))):
         raise InputError("required_traction: normal load or rolling resistance not finite")
-    direction = np.sign(speed_mps) if abs(speed_mps) > 1e-3 else np.sign(accel_x_mps2)
-    inertia = vehicle.mass_kg * accel_x_mps2 * vehicle.rotating_mass_factor
-    grade = vehicle.mass_kg * GRAVITY_MPS2 * float(np.sin(grade_rad))
-    rolling = float(direction * np.sum(f * rz))
-    drag = air_drag_n(vehicle, speed_mps)
-    total = inertia + grade + rolling + drag
+    return traction_from_rolling_sum(vehicle, speed_mps, accel_x_mps2, float(np.sum(f * rz)),
+                                     grade_rad=grade_rad, yaw_accel_radps2=yaw_accel_radps2)
+
+
+def traction_from_rolling_sum(vehicle: VehicleParams, speed_mps: float, accel_x_mps2: float,
+                              rolling_sum_n: float, grade_rad: float = 0.0,
+                              yaw_accel_radps2: float = 0.0) -> TractionDemand:
+    """Eq. 20 as :func:`required_traction`, given ``rolling_sum_n`` = Σ f_i R_z,i (N, the
+    magnitude of the rolling resistance) already summed — the control cycle sums it in
+    compiled code with :func:`rolling_resistance_sum_n`."""
+    speed = float(speed_mps)
+    accel = float(accel_x_mps2)
+    # One test for all five: a sum is finite only if every term is (inf − inf is NaN).
+    if not math.isfinite(speed + accel + grade_rad + yaw_accel_radps2 + rolling_sum_n):
+        for name, val in (("speed_mps", speed), ("accel_x_mps2", accel),
+                          ("grade_rad", grade_rad), ("yaw_accel_radps2", yaw_accel_radps2),
+                          ("rolling resistance sum", rolling_sum_n)):
+            if not math.isfinite(val):
+                raise InputError(f"required_traction: {name} is not finite ({val})")
+        raise InputError("required_traction: the inputs are too large to add up")
+    ref = speed if abs(speed) > 1e-3 else accel
+    direction = 1.0 if ref > 0.0 else -1.0 if ref < 0.0 else 0.0
+    inertia = vehicle.mass_kg * accel * vehicle.rotating_mass_factor
+    grade = vehicle.mass_kg * GRAVITY_MPS2 * math.sin(grade_rad)
+    rolling = direction * rolling_sum_n
+    drag = air_drag_n(vehicle, speed)
     return TractionDemand(
-        total_force_n=float(total),
-        inertia_force_n=float(inertia),
+        total_force_n=inertia + grade + rolling + drag,
+        inertia_force_n=inertia,
         grade_force_n=grade,
         rolling_resistance_n=rolling,
-        air_drag_n=float(drag),
+        air_drag_n=drag,
         yaw_moment_nm=float(vehicle.yaw_inertia_kgm2 * yaw_accel_radps2),
     )
+
+
+_IN = "Array(float64, 1, 'A', readonly=True)"
+
+
+@kernel(f"float64({_IN}, {_IN})")
+def rolling_resistance_sum_n(rolling_resistance: npt.NDArray[np.float64],
+                             normal_load_n: npt.NDArray[np.float64]) -> float:
+    """Σ f_i R_z,i (N) over the wheels whose load estimate is finite: a wheel without one
+    carries nothing in the inverse dynamics.  One f and one load per wheel; a non-finite f
+    makes the sum non-finite, which :func:`traction_from_rolling_sum` rejects."""
+    n = normal_load_n.shape[0]
+    if rolling_resistance.shape[0] != n:
+        raise InputError("rolling_resistance_sum_n: one rolling resistance per wheel needed")
+    total = 0.0
+    for i in range(n):
+        rz = normal_load_n[i]
+        if np.isfinite(rz):
+            total += rolling_resistance[i] * rz
+    return total

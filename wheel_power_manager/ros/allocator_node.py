@@ -2,10 +2,10 @@
 status out (lifecycle).  The split deployment's second stage (the composed node runs both
 stages in one callback instead — prefer it on a vehicle, it saves a DDS hop per cycle).
 
-It runs the same Pipeline as the composed node with the estimator stage fed from
-``wheel_power/estimate``; ``wheel_states`` is still read, for the safety gate's wheel
-freshness and power limit: if either the estimator or the wheel sensors fall silent, the
-torque ramps to zero.
+It runs the same Pipeline as the composed node, on the estimates received on
+``wheel_power/estimate`` (:meth:`Pipeline.supply_estimate` in place of the pipeline's own
+estimator); ``wheel_states`` is still read, for the safety gate's wheel freshness and power
+limit: if either the estimator or the wheel sensors fall silent, the torque ramps to zero.
 """
 
 from __future__ import annotations
@@ -20,39 +20,13 @@ from std_msgs.msg import Float64MultiArray
 from msg_adapters.ros_inputs import WheelReading
 from msg_adapters.ros_outputs import EstimateCodec
 
-from ..core.types import Estimate, SensorFrame
-from ..core.vehicle import FloatArray, VehicleParams
+from ..core.vehicle import FloatArray
 from ..errors import InputError
 from . import topics
 from .manager_node import WheelPowerManagerNode
 from .params import SuiteParams
 from .qos import command_qos
 from .runtime import autostart, spin_until_shutdown
-
-
-class ReceivedEstimate:
-    """Stands in for the Pipeline's estimator: returns the newest estimate received on the
-    topic (or a "nothing known" one: zero speed, every wheel invalid)."""
-
-    def __init__(self, vehicle: VehicleParams) -> None:
-        self._v = vehicle
-        self.latest: Estimate | None = None
-
-    def step(self, frame: SensorFrame, applied_torque_nm: FloatArray | None = None
-             ) -> Estimate:
-        if self.latest is not None:
-            return self.latest
-        n = self._v.n_wheels
-        nan = np.full(n, np.nan)
-        return Estimate(t_s=frame.t_s, speed_mps=0.0, speed_var=np.inf, accel_mps2=0.0,
-                        accel_var=np.inf, yaw_rate_radps=0.0, grade_rad=0.0, slip=nan,
-                        slip_var=nan, normal_load_n=nan, normal_load_var=nan,
-                        rolling_radius_m=np.asarray(self._v.rolling_radius_m, dtype=float),
-                        friction_utilisation=nan, friction_peak=nan, friction_peak_var=nan,
-                        wheel_valid=np.zeros(n, dtype=bool), warnings=("no estimate yet",))
-
-    def reset(self) -> None:
-        self.latest = None
 
 
 class AllocatorNode(WheelPowerManagerNode):
@@ -66,10 +40,6 @@ class AllocatorNode(WheelPowerManagerNode):
         self.rejected_estimates = 0
 
     def _configure_extra(self, params: SuiteParams) -> None:
-        assert self.pipeline is not None
-        self._received = ReceivedEstimate(params.vehicle)
-        # The Pipeline's estimator stage is an attribute: the topic feeds it here.
-        self.pipeline.estimator = self._received  # type: ignore[assignment]
         self._codec = EstimateCodec(params.vehicle.wheel_names)
         self._est_sub = self.create_subscription(Float64MultiArray, topics.ESTIMATE,
                                                  self._estimate_cb, command_qos())
@@ -86,23 +56,21 @@ class AllocatorNode(WheelPowerManagerNode):
         self._speeds_t_s = t_s
 
     def _estimate_cb(self, msg: Float64MultiArray) -> None:
-        control, params = self.control, self.params
-        if control is None or params is None or not control.active:
+        control, params, pipeline = self.control, self.params, self.pipeline
+        if control is None or params is None or pipeline is None or not control.active:
             return
+        t_s = self._now_s()
+        stale = t_s - self._speeds_t_s > params.stale_wheel_periods / params.control_rate_hz
+        speeds = None if stale else self._speeds
         try:
-            estimate = self._codec.decode(msg)
+            # The received estimate takes the estimator's place in the cycle below.
+            pipeline.supply_estimate(t_s, self._codec.decode(msg), wheel_speed_radps=speeds)
         except InputError as exc:
             self.rejected_estimates += 1
             self.get_logger().warning(f"estimate rejected: {exc}", throttle_duration_sec=1.0)
             return
-        self._received.latest = estimate
-        t_s = self._now_s()
-        stale = t_s - self._speeds_t_s > params.stale_wheel_periods / params.control_rate_hz
-        n = params.vehicle.n_wheels
-        speeds = np.full(n, np.nan) if stale or self._speeds is None else self._speeds
         control.wheel_samples += 1  # an estimate is this loop's input sample
-        control.step(t_s, SensorFrame(t_s=t_s, wheel_speed_radps=speeds,
-                                      wheel_torque_nm=np.full(n, np.nan)))
+        control.step(t_s, None)
 
 
 def main(args: list[str] | None = None) -> int:
