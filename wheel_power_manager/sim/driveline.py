@@ -23,10 +23,14 @@ inter-wheel unit per axle.  Each unit is
   bias/(1+bias).  For N outputs each output j with speed deviation d_j from the mean gets
   weight ``bias(2|d_j|)^(∓1/2)`` (slower +), which is exactly the 2-way rule for N = 2;
 - ``locked``: a kinematic constraint, realised as a stiff torsional coupling with damping
-  between each output and the mean of the outputs (k = 2e6 N·m/rad: 2.5 mrad wind-up at
+  between each output and the mean of the outputs (k up to 2e6 N·m/rad: 2.5 mrad wind-up at
   5 kN·m, so the speeds are equal to within a transient).  A radius or load difference
   then winds the coupling up until the tyres' slips absorb the kinematic discrepancy —
-  the circulating power, with one branch in negative flow.
+  the circulating power, with one branch in negative flow.  The coupling torque is taken
+  at the start of the step (explicit), which is stable only while the coupling is slow
+  against the step on the lightest wheel: :func:`lock_coupling` softens it to a
+  critically damped penalty constraint of the step (as ODE's ERP/CFM do) where the wheels
+  are too light for 2e6 / 1e4 — a 50 kg robot's 0.04 kg·m² wheels, a car's 1.2 kg·m².
 
 The carrier speed of a symmetric unit is the mean of its outputs, so the input power is
 ``T_in · mean(ω_driven)``; what does not reach the branches (LSD friction, coupling
@@ -53,11 +57,36 @@ LOCK_DAMPING_NMSPRAD = pk.LOCK_DAMPING_NMSPRAD
 BIAS_DW_LO_RADPS = pk.BIAS_DW_LO_RADPS
 BIAS_DW_HI_RADPS = pk.BIAS_DW_HI_RADPS
 LIMIT_EVERY = pk.LIMIT_EVERY
+#: lock coupling per step on the effective inertia J of its relative mode: damping c dt / J
+#: and stiffness k dt² / J (see :func:`lock_coupling`)
+LOCK_DAMPING_PER_STEP = 1.5
+LOCK_STIFFNESS_PER_STEP = 1.0
 #: engine governor referred to wheel level: full torque up to GOVERNOR_RATIO × the no-slip
 #: wheel speed V/r (the engine's 2200 rpm cut-off over a ~1630 rpm operating point in the
 #: gear an automatic box picks for V), none at 1.1 × that; never below GOVERNOR_MIN_RADPS
 GOVERNOR_RATIO = 1.35
 GOVERNOR_MIN_RADPS = 3.0
+
+
+def lock_coupling(inertia_kgm2: float, dt_s: float) -> tuple[float, float]:
+    """(stiffness N·m/rad, damping N·m·s/rad) of a lock coupling whose relative mode has
+    the effective inertia ``inertia_kgm2``, stable for the explicit step ``dt_s``.
+
+    Per step the relative speed d and wind-up θ of the mode follow (torque at the start of
+    the step, wind-up booked with the mid-step speed; q = c dt / J, p = k dt² / J)
+    ``d⁺ = d − p θ / dt − q d``, ``θ⁺ = θ + dt (d + d⁺) / 2``: stable for p / 2 < q < 2,
+    both eigenvalues 0 (dead-beat, the discrete critically damped case) at q = 3/2, p = 1.
+    That is the coupling here, capped at LOCK_STIFFNESS / LOCK_DAMPING (stiffer changes
+    nothing but the transient, and keeps the heavy vehicles' results as they were: an
+    8x8's q is 0.33, a HMMWV's 1.47).  The margin against a faster mode than assumed
+    (``inertia_kgm2`` is the worst case: the lightest wheel, back-driven, T_w = T_b / η⁻)
+    is the factor 4/3 up to q = 2; the tyre's implicit slip stiffness only adds inertia.
+    In continuous terms: ω_n = 1 / dt, ζ = 0.75; a robot wheel's wind-up at 30 N·m is
+    ~1 mrad.
+    """
+    k = min(LOCK_STIFFNESS_NMPRAD, LOCK_STIFFNESS_PER_STEP * inertia_kgm2 / (dt_s * dt_s))
+    c = min(LOCK_DAMPING_NMSPRAD, LOCK_DAMPING_PER_STEP * inertia_kgm2 / dt_s)
+    return k, c
 
 
 @dataclass(frozen=True)
@@ -199,6 +228,28 @@ class MechanicalDriveline(_Compiled):
         a.ds[pk.G_MAX_BIAS] = cfg.max_bias
         a.ds[pk.G_GOVERNOR] = GOVERNOR_MIN_RADPS
         self._r_mean = float(np.mean(vehicle.rolling_radius_m[vehicle.driven]))
+        # the inter-wheel mode (ω_l − ω_r)/2 moves with one wheel's inertia, the inter-axle
+        # mode (an axle's mean speed against the others') with two; the branch factor
+        # 1/η⁻ of a back-driven wheel makes the coupling act on η⁻ J
+        self._j_wheel = float(np.min(vehicle.wheel_inertia_kgm2[vehicle.driven]
+                                     * vehicle.efficiency_negative[vehicle.driven]))
+        self._lock_dt = -1.0
+        self.prepare(1e-3)  # arrays handed to the kernel directly hold the 1 kHz coupling
+
+    def prepare(self, dt_s: float) -> None:
+        if dt_s != self._lock_dt:
+            ds = self.arrays.ds
+            ds[pk.G_K_WHEEL], ds[pk.G_C_WHEEL] = lock_coupling(self._j_wheel, dt_s)
+            ds[pk.G_K_AXLE], ds[pk.G_C_AXLE] = lock_coupling(2.0 * self._j_wheel, dt_s)
+            self._lock_dt = dt_s
+
+    @property
+    def lock_couplings(self) -> tuple[float, float, float, float]:
+        """(k, c) of the inter-axle then the inter-wheel lock couplings for the last step
+        size (N·m/rad, N·m·s/rad; used only by ``locked`` units)."""
+        ds = self.arrays.ds
+        return (float(ds[pk.G_K_AXLE]), float(ds[pk.G_C_AXLE]), float(ds[pk.G_K_WHEEL]),
+                float(ds[pk.G_C_WHEEL]))
 
     def set_input_torque(self, torque_nm: float, vehicle_speed_mps: float = 0.0) -> None:
         ds = self.arrays.ds

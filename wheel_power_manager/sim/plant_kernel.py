@@ -57,9 +57,12 @@ DL_HOLD, DL_MECHATRONIC, DL_MECHANICAL = range(3)
 U_OPEN, U_LOCKED, U_LSD = range(3)
 D_KIND, D_AXLE, D_WHEEL, D_LIMIT_K = range(4)
 R_ACT, R_CMD, R_LO, R_HI, R_PMAX, R_TMIN, R_TMAX, R_BRANCH, R_EP, R_INV_EN, N_DL_WHEEL = range(11)
-G_ALPHA, G_DEMAND, G_GOVERNOR, G_INPUT, G_PMAX, G_MAX_BIAS, G_INTERNAL, N_DL_SCALARS = range(8)
+(G_ALPHA, G_DEMAND, G_GOVERNOR, G_INPUT, G_PMAX, G_MAX_BIAS, G_INTERNAL, G_K_AXLE, G_C_AXLE,
+ G_K_WHEEL, G_C_WHEEL, N_DL_SCALARS) = range(12)
 A_AXLE_WU, A_WHEEL_WU, A_AXLE_W, A_AXLE_T, A_TL, A_TR, N_AXLE_ROWS = range(7)
 
+#: the stiffest lock coupling (what the heavy vehicles get; ``sim.driveline.lock_coupling``
+#: softens it where the wheels are too light for the explicit step)
 LOCK_STIFFNESS_NMPRAD = 2.0e6
 LOCK_DAMPING_NMSPRAD = 1.0e4
 BIAS_DW_LO_RADPS, BIAS_DW_HI_RADPS = 0.25, 0.5
@@ -132,8 +135,8 @@ def driveline_torque(dt: float, omega: F64, dw: F64, ds: F64, dk: I64, axles: I6
             aw[A_AXLE_T, k] = t_in / na
     elif unit == U_LOCKED:
         for k in range(na):
-            aw[A_AXLE_T, k] = (t_in / na) - (LOCK_STIFFNESS_NMPRAD * aw[A_AXLE_WU, k]
-                                             + LOCK_DAMPING_NMSPRAD * (aw[A_AXLE_W, k] - mean_w))
+            aw[A_AXLE_T, k] = (t_in / na) - (ds[G_K_AXLE] * aw[A_AXLE_WU, k]
+                                             + ds[G_C_AXLE] * (aw[A_AXLE_W, k] - mean_w))
     else:
         tot = 0.0
         for k in range(na):
@@ -155,7 +158,7 @@ def driveline_torque(dt: float, omega: F64, dw: F64, ds: F64, dk: I64, axles: I6
             aw[A_TL, k] = t * 0.5
             aw[A_TR, k] = t * 0.5
         elif unit == U_LOCKED:
-            tau = LOCK_STIFFNESS_NMPRAD * aw[A_WHEEL_WU, k] + LOCK_DAMPING_NMSPRAD * d
+            tau = ds[G_K_WHEEL] * aw[A_WHEEL_WU, k] + ds[G_C_WHEEL] * d
             aw[A_TL, k] = t * 0.5 - tau
             aw[A_TR, k] = t * 0.5 + tau
         else:
