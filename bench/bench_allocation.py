@@ -4,10 +4,14 @@ Per wheel count (4, 8, 16, 32), one varying drive trace of N cycles (default 10 
 0.5 → 22 m/s and back, demand between 5 % and 110 % of what the wheels can give, surfaces
 changing under individual wheels (dry / wet / gravel / snow / ice patches), loads fluctuating
 with the road, rolling radii spread ±1 % (tyre wear).  The optimal allocator runs warm-started
-cycle after cycle, as on the vehicle.  Printed:
+cycle after cycle, as on the vehicle; the baselines run after it (``--interleaved``: between
+its cycles, so their work evicts the optimal allocator's data from the caches as other stages
+of a control cycle would).  Printed:
 
-- time per allocation (wall clock around ``allocate()``, so including all the Python around
-  the solver): p50, p99, max; and OSQP's own solve+update time (median);
+- time per allocation around ``allocate()``, so including all the Python around the solver:
+  wall clock p50, p99, max, and CPU time of the process (``time.process_time``) p50, p99,
+  max, which is what to compare on a shared machine (a descheduled process adds wall time,
+  not CPU time); and OSQP's own solve+update time (median);
 - the loss gap to the exact reference optimum (test/test_alloc_reference.py) on every
   ``--ref-every``-th cycle with a feasible demand: median and max;
 - the savings of the optimum against each baseline (median and max % of the baseline's loss,
@@ -113,7 +117,8 @@ def problem_at(tr: Trace, k: int, demand: float, prev: np.ndarray | None) -> All
         np.full(n, 4e3))
 
 
-def run(n_wheels: int, cycles: int, ref_every: int, seed: int) -> dict[str, object]:
+def run(n_wheels: int, cycles: int, ref_every: int, seed: int,
+        interleaved: bool = False) -> dict[str, object]:
     tr = make_trace(n_wheels, cycles, seed)
     all_rows = np.arange(cycles)
     cap = capacity(batch_of(tr, all_rows))
@@ -121,29 +126,40 @@ def run(n_wheels: int, cycles: int, ref_every: int, seed: int) -> dict[str, obje
     opt = make_allocator("optimal", n_wheels)
     bases = {b: make_allocator(b, n_wheels) for b in BASELINES}
     wall = np.empty(cycles)
+    cpu = np.empty(cycles)
     osqp_us = np.empty(cycles)
     loss_opt = np.empty(cycles)
     force_opt = np.empty((cycles, n_wheels))
     status_opt = []
     loss_base = {b: np.empty(cycles) for b in BASELINES}
     ok_base = {b: np.empty(cycles, bool) for b in BASELINES}
-    prev: np.ndarray | None = None
-    for k in range(cycles):
-        prob = problem_at(tr, k, float(demand[k]), prev)
-        t0 = time.perf_counter()
-        res = opt.allocate(prob)
-        wall[k] = time.perf_counter() - t0
-        osqp_us[k] = res.solve_time_us
-        loss_opt[k] = res.total_loss_w
-        force_opt[k] = res.force_n
-        status_opt.append(res.status)
-        prev = res.torque_nm
+    def run_baselines(k: int) -> None:
         # Baselines see the same problem without the rate limit (they keep no history).
         free = problem_at(tr, k, float(demand[k]), None)
         for b, alloc in bases.items():
             rb = alloc.allocate(free)
             loss_base[b][k] = rb.total_loss_w
             ok_base[b][k] = rb.status is not AllocationStatus.SATURATED
+
+    prev: np.ndarray | None = None
+    for k in range(cycles):
+        prob = problem_at(tr, k, float(demand[k]), prev)
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        res = opt.allocate(prob)
+        wall[k] = time.perf_counter() - t0
+        cpu[k] = time.process_time() - c0
+        osqp_us[k] = res.solve_time_us
+        loss_opt[k] = res.total_loss_w
+        force_opt[k] = res.force_n
+        status_opt.append(res.status)
+        prev = res.torque_nm
+        if interleaved:
+            run_baselines(k)
+
+    if not interleaved:
+        for k in range(cycles):
+            run_baselines(k)
     st = np.array([s.value for s in status_opt])
     delivered = st == "optimal"
     # Loss gap on a subsample of feasible cycles.  The rate limit may hold the optimum off
@@ -169,7 +185,7 @@ def run(n_wheels: int, cycles: int, ref_every: int, seed: int) -> dict[str, obje
         savings[b] = (float(np.median(sv)) if sv.size else float("nan"),
                       float(np.max(sv)) if sv.size else float("nan"),
                       int(np.sum(delivered & ~ok_base[b])))
-    return {"wall_us": wall * 1e6, "osqp_us": osqp_us, "gap": gap, "savings": savings,
+    return {"wall_us": wall * 1e6, "cpu_us": cpu * 1e6, "osqp_us": osqp_us, "gap": gap, "savings": savings,
             "n_optimal": int(delivered.sum()), "n_saturated": int(np.sum(st == "saturated")),
             "n_fallback": int(np.sum(st == "fallback")), "cycles": cycles}
 
@@ -182,19 +198,25 @@ def main(argv: list[str] | None = None) -> int:
                         help="compare with the reference optimum on every k-th cycle")
     parser.add_argument("--wheels", type=int, nargs="*", default=[4, 8, 16, 32])
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--interleaved", action="store_true",
+                        help="run the baselines between the optimal allocator's cycles (as in "
+                             "a pipeline, other work evicts its caches), not after them")
     args = parser.parse_args(argv)
     cycles = 1000 if args.quick else args.cycles
     wheels = [4, 8] if args.quick and args.wheels == [4, 8, 16, 32] else args.wheels
     print(f"allocation benchmark: {cycles} cycles per wheel count, warm-started, "
           f"reference on every {args.ref_every}th feasible cycle")
-    print(f"{'wheels':>6} {'p50_us':>8} {'p99_us':>8} {'max_us':>8} {'osqp50':>7} "
+    print(f"{'wheels':>6} {'p50_us':>8} {'p99_us':>8} {'max_us':>8} {'cpu50':>6} {'cpu99':>6} "
+          f"{'cpumax':>7} {'osqp50':>7} "
           f"{'gap_med':>9} {'gap_max':>9} {'opt/sat/fb':>14}  savings vs baseline "
           f"(median %, max %, cycles it cannot deliver)")
     for n in wheels:
-        r = run(n, cycles, args.ref_every, args.seed)
+        r = run(n, cycles, args.ref_every, args.seed, args.interleaved)
         w = r["wall_us"]
+        c = r["cpu_us"]
         g = r["gap"]
-        assert isinstance(w, np.ndarray) and isinstance(g, np.ndarray)
+        assert isinstance(w, np.ndarray) and isinstance(c, np.ndarray)
+        assert isinstance(g, np.ndarray)
         sv = r["savings"]
         assert isinstance(sv, dict)
         sav = "  ".join(f"{b}: {m:.2f}/{x:.1f}/{c}" for b, (m, x, c) in sv.items())
@@ -202,10 +224,11 @@ def main(argv: list[str] | None = None) -> int:
         gx = f"{np.max(g):9.2e}" if g.size else f"{'-':>9}"
         counts = f"{r['n_optimal']}/{r['n_saturated']}/{r['n_fallback']}"
         print(f"{n:>6} {np.percentile(w, 50):8.0f} {np.percentile(w, 99):8.0f} "
-              f"{np.max(w):8.0f} {np.median(r['osqp_us']):7.0f} {gm} {gx} {counts:>14}  {sav}",
+              f"{np.max(w):8.0f} {np.percentile(c, 50):6.0f} {np.percentile(c, 99):6.0f} "
+              f"{np.max(c):7.0f} {np.median(r['osqp_us']):7.0f} {gm} {gx} {counts:>14}  {sav}",
               flush=True)
-    print("times: wall clock around allocate() on a shared 2-core machine (noisy); osqp50 = "
-          "OSQP's own update+solve time, median")
+    print("times in µs around allocate(): p50/p99/max wall clock (noisy on a shared machine), "
+          "cpu50/cpu99/cpumax process CPU time; osqp50 = OSQP's own update+solve time, median")
     return 0
 
 

@@ -1,9 +1,10 @@
 """The per-wheel loss model the QP is built from: analytic derivatives against finite
-differences, the fused cycle model against the plain one, and the bounds."""
+differences, and the bounds (the compiled model against the plain one: test_alloc_kernels)."""
 
 from __future__ import annotations
 
 import numpy as np
+from test_alloc_kernels import as_branches, kernel_model
 
 from wheel_power_manager.allocation.problem import (
     PowerLinearisation,
@@ -11,7 +12,6 @@ from wheel_power_manager.allocation.problem import (
     power_safe_forces,
 )
 from wheel_power_manager.allocation.wheel_loss import (
-    CycleLossModel,
     TyreArrays,
     evaluate_branches,
     wheel_loss_w,
@@ -55,24 +55,6 @@ def test_derivatives_match_finite_differences() -> None:
     assert np.all(curv > 0.0)  # convex on both branches for these tyres
 
 
-def test_fused_cycle_model_equals_the_plain_one() -> None:
-    rng = np.random.default_rng(6)
-    t, ep, en = _random_wheels(rng, 300)
-    f = rng.uniform(-0.99, 0.99, 300) * t.peak_n
-    f[:10] = 0.0
-    plain = evaluate_branches(f, t, ep, en, 1.0)
-    model = CycleLossModel(t, ep, en)
-    fused = model.evaluate(f)
-    f2 = f * rng.uniform(0.9, 1.05, 300)
-    warm = model.evaluate(f2, model.guess(fused, f, f2))
-    plain2 = evaluate_branches(f2, t, ep, en, 1.0)
-    for name in plain.__dataclass_fields__:
-        np.testing.assert_allclose(getattr(fused, name), getattr(plain, name), rtol=1e-7,
-                                   atol=1e-12, err_msg=name)
-        np.testing.assert_allclose(getattr(warm, name), getattr(plain2, name), rtol=1e-7,
-                                   atol=1e-12, err_msg=name)
-
-
 def _problem(n: int, power_w: float, speed: float) -> AllocationProblem:
     ones = np.ones(n)
     return AllocationProblem(
@@ -86,11 +68,11 @@ def _problem(n: int, power_w: float, speed: float) -> AllocationProblem:
 def test_power_bound_tangent_converges_onto_the_true_limit() -> None:
     prob = _problem(1, 60e3, 5.0)
     t = TyreArrays(prob.normal_load_n, prob.friction, prob.tire_b, prob.tire_c, prob.tire_e)
-    model = CycleLossModel(t, prob.efficiency_positive, prob.efficiency_negative)
     f = np.array([1000.0])
     limits = []
     for _ in range(8):
-        ev = model.evaluate(f)
+        ev = as_branches(kernel_model(f, t, prob.efficiency_positive,
+                                      prob.efficiency_negative))
         lin = PowerLinearisation(np.maximum(f, 0), ev.pos_power_n, ev.pos_dpower,
                                  np.maximum(-f, 0), ev.neg_power_n, ev.neg_dpower)
         b = force_bounds(prob, 0.005, lin)

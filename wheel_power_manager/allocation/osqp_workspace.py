@@ -5,12 +5,16 @@ and on copying every info field into a fresh namespace — three times the solve
 hot path therefore calls the compiled solver object that ``OSQP.setup`` created
 (``update_data_vec``, ``update_data_mat``, ``solve``, ``solution``, ``info``: the same calls
 the wrapper makes) and falls back to the public wrapper when that object is not there (a
-future osqp).  Either way only ``update`` and ``solve`` run per cycle.
+future osqp).  Either way only updates and ``solve`` run per cycle.
+
+What the calls cost here (8 wheels, CPU): ``update_data_vec`` 3 µs; ``update_data_mat`` with a
+new ``P_x`` 20 µs, because OSQP then rescales the data and refactors the KKT matrix; one
+ADMM iteration ~1.2 µs.  So the allocator updates ``P`` only when the curvatures moved
+enough to matter (qp.py).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,18 +24,6 @@ import scipy.sparse as sp
 from ..core.vehicle import FloatArray
 
 INFINITY = 1e30  # OSQP_INFTY: bounds beyond it are treated as infinite
-
-
-@dataclass(frozen=True)
-class SolveOutcome:
-    """What one solve gave: the raw iterate (None when unusable) and the solver's report."""
-
-    x: FloatArray | None
-    status: str
-    status_val: int
-    iterations: int
-    solve_time_s: float
-    update_time_s: float
 
 
 class OsqpWorkspace:
@@ -44,16 +36,22 @@ class OsqpWorkspace:
         inner = getattr(self._prob, "_solver", None)
         needed = ("update_data_vec", "update_data_mat", "solve", "solution", "info")
         self._fast = inner if use_fast_path and all(hasattr(inner, a) for a in needed) else None
-        self._status_names = {int(s.value): s.name.removeprefix("OSQP_").lower().replace(
-            "_", " ") for s in osqp.SolverStatus}
+        self._status_names: dict[int, str] = {
+            int(s.value): s.name.removeprefix("OSQP_").lower().replace("_", " ")
+            for s in osqp.SolverStatus}
+        self._x: FloatArray | None = None
 
     @property
     def fast_path(self) -> bool:
         return self._fast is not None
 
+    def status_name(self, status_val: int) -> str:
+        return self._status_names.get(status_val, str(status_val))
+
     def update(self, *, q: FloatArray | None = None, lower: FloatArray | None = None,
                upper: FloatArray | None = None, Px: FloatArray | None = None,
                Ax: FloatArray | None = None) -> None:
+        """Replace any of the vectors and matrix values (same sparsity)."""
         if self._fast is None:
             kwargs: dict[str, FloatArray] = {}
             for key, val in (("q", q), ("l", lower), ("u", upper), ("Px", Px), ("Ax", Ax)):
@@ -66,17 +64,27 @@ class OsqpWorkspace:
         if Px is not None or Ax is not None:
             self._fast.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
 
-    def solve(self) -> SolveOutcome:
+    def warm_start(self, x: FloatArray, y: FloatArray) -> None:
+        """Start the next solve from the primal-dual point (x, y)."""
+        if self._fast is None:
+            self._prob.warm_start(x=x, y=y)
+        else:
+            self._fast.warm_start(x, y)
+
+    def solve(self) -> tuple[int, int, float]:
+        """Solve from the current iterate: (status value, ADMM iterations, OSQP's update +
+        solve time in s).  The iterate is then :attr:`x` (None when OSQP gave none)."""
         if self._fast is None:
             res = self._prob.solve(raise_error=False)
             info = res.info
             x = res.x
+            self._x = None if x is None else np.asarray(x, dtype=float)
         else:
             self._fast.solve()
             info = self._fast.info
-            x = self._fast.solution.x
-        val = int(info.status_val)
-        xa = None if x is None else np.array(x, dtype=float)
-        return SolveOutcome(x=xa, status=self._status_names.get(val, str(val)), status_val=val,
-                            iterations=int(info.iter), solve_time_s=float(info.solve_time),
-                            update_time_s=float(info.update_time))
+            self._x = self._fast.solution.x  # a fresh array on every access
+        return int(info.status_val), int(info.iter), float(info.solve_time + info.update_time)
+
+    @property
+    def x(self) -> FloatArray | None:
+        return self._x

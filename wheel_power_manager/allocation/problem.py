@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike
 from ..core.types import AllocationProblem
 from ..core.vehicle import FloatArray, VehicleParams
 from ..errors import InputError
+from .cycle_kernels import C_MIN_AT_E1, N_INPUT, STAGE_OK
 from .wheel_loss import TyreArrays
 
 _PER_WHEEL = ("normal_load_n", "friction", "tire_b", "tire_c", "tire_e", "rolling_radius_m",
@@ -100,39 +101,19 @@ def check_structure(problem: AllocationProblem) -> int:
     return n
 
 
-_TINY = float(np.nextafter(0.0, 1.0))
-#: with E = 1, φ = atan(x) < π/2, so C atan(φ) reaches π/2 (a force peak) only if
-#: C ≥ π / (2 atan(π/2)); below that the stable-branch inverse does not exist near μ R_z
-C_MIN_AT_E1 = float(np.pi / (2.0 * np.arctan(np.pi / 2.0)))
-#: inclusive ranges of the per-wheel arrays, in _PER_WHEEL order (open ends nudged inward)
-_RANGE_LO = np.array([0.0, 0.0, _TINY, float(np.nextafter(1.0, 2.0)), -_ABSURD, _TINY, _TINY,
-                      _TINY, 0.0, -_ABSURD, 0.0, -_ABSURD])[:, None]
-_RANGE_HI = np.array([_ABSURD, _ABSURD, _ABSURD, float(np.nextafter(2.5, 0.0)), 1.0, _ABSURD,
-                      1.0, 1.0, _ABSURD, 0.0, _ABSURD, _ABSURD])[:, None]
-
-
 def find_bad_numbers(problem: AllocationProblem) -> str | None:
     """The first non-finite or non-physical number in a well-formed problem, or None."""
-    v = problem.speed_mps
-    f = problem.required_force_n
-    fast_ok = 0.0 <= v <= 1e3 and abs(f) <= _ABSURD and (
-        problem.yaw_moment_nm is None or abs(problem.yaw_moment_nm) <= _ABSURD)
-    if fast_ok:
-        # One comparison over every per-wheel array (NaN fails both sides); the detailed
-        # search below runs only when something is wrong.
-        m = np.array([getattr(problem, name) for name in _PER_WHEEL], dtype=float)
-        no_peak = (m[4] >= 1.0) & (m[3] < C_MIN_AT_E1)
-        if bool(((m >= _RANGE_LO) & (m <= _RANGE_HI)).all()) and not bool(no_peak.any()):
-            if problem.previous_torque_nm is None or problem.max_torque_step_nm is None:
-                return None
-            prev = problem.previous_torque_nm
-            step = problem.max_torque_step_nm
-            if bool(np.all((np.abs(prev) <= _ABSURD) & (step >= 0.0) & (step <= _ABSURD))):
-                return None
-    return _describe_bad_numbers(problem)
+    # One kernel pass over every number (staging.stage); the detailed search below runs
+    # only when something is wrong.
+    from .staging import stage  # staging imports this module
+
+    if stage(problem, np.empty((N_INPUT, problem.n_wheels))) == STAGE_OK:
+        return None
+    return describe_bad_numbers(problem)
 
 
-def _describe_bad_numbers(problem: AllocationProblem) -> str | None:
+def describe_bad_numbers(problem: AllocationProblem) -> str | None:
+    """find_bad_numbers' detailed search: names the first bad number, or None."""
     v = problem.speed_mps
     if not np.isfinite(v) or v < 0.0 or v > 1e3:
         return f"speed_mps = {v} (must be finite and ≥ 0; reverse is not optimised)"

@@ -1,5 +1,7 @@
 """Turning per-wheel forces into an :class:`AllocationResult` (losses, efficiencies, mobility
-indices, saturation flags), and the safe fallback split used whenever anything is wrong."""
+indices, saturation flags) with numpy and core/efficiency.py, and the safe fallback split
+used whenever anything is wrong.  The baselines and the fallback use this form; the optimal
+allocator computes the same numbers in a kernel (qp_result.py)."""
 
 from __future__ import annotations
 
@@ -8,29 +10,19 @@ import numpy as np
 from ..core import efficiency, tire
 from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
 from ..core.vehicle import BoolArray, FloatArray
+from .cycle_kernels import C_MIN_AT_E1
 from .problem import (
-    C_MIN_AT_E1,
     ForceBounds,
     find_bad_numbers,
     force_bounds,
     power_safe_forces,
 )
 from .settings import AllocatorSettings
-from .wheel_loss import CycleLossModel, wheel_loss_w
-
-LOOP_MAX_WHEELS = CycleLossModel.LOOP_MAX_WHEELS
+from .wheel_loss import wheel_loss_w
 
 
 def saturation_flags(force_n: FloatArray, bounds: ForceBounds, fraction: float) -> BoolArray:
     """True where a wheel sits on its upper bound (> 0) or on a non-zero lower bound."""
-    if force_n.shape[0] <= LOOP_MAX_WHEELS:
-        # The same tests wheel by wheel on Python floats (seven numpy calls otherwise).
-        flags: list[bool] = []
-        for f, lo, hi in zip(force_n.tolist(), bounds.lower_n.tolist(),
-                             bounds.upper_n.tolist(), strict=True):
-            tol = fraction * max(hi - lo, 1.0) + 1e-6
-            flags.append((hi > tol and f >= hi - tol) or (abs(lo) > tol and f <= lo + tol))
-        return np.array(flags, dtype=bool)
     span = np.maximum(bounds.upper_n - bounds.lower_n, 1.0)
     tol = fraction * span + 1e-6
     at_hi = (bounds.upper_n > tol) & (force_n >= bounds.upper_n - tol)

@@ -1,0 +1,51 @@
+"""The optimal allocator's final checks and result, from its work arrays in one kernel call
+(result_kernels.finish_cycle).  result.build_result is the numpy form of the same numbers
+(the fallback and the baselines use it; the tests compare the two)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
+from .result_kernels import FINAL_NOT_FINITE, FINAL_OK, FINAL_SUM, finish_cycle
+from .settings import AllocatorSettings
+
+
+def finish(problem: AllocationProblem, inp: np.ndarray, force: np.ndarray, slip: np.ndarray,
+           bnd: np.ndarray, settings: AllocatorSettings, f_ref: float, *, note: str,
+           osqp_iterations: int, solve_time_us: float,
+           iterations: int) -> AllocationResult | str:
+    """The result for ``force`` / ``slip`` on the staged problem ``inp`` (losses at the true
+    speed; the record owns fresh arrays), or why the forces must not be used (non-finite,
+    Σ F off the target, outside the bounds)."""
+    n = force.shape[0]
+    torque = np.empty(n)
+    saturated = np.empty(n, dtype=bool)
+    force_out = force.copy()
+    slip_out = slip.copy()
+    s = settings
+    demand = problem.required_force_n
+    (code, err, _, total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
+     p_mu) = finish_cycle(inp, problem.speed_mps, demand, force_out, slip_out, bnd,
+                          s.force_residual_abs_n, s.force_residual_rel,
+                          s.saturation_fraction, torque, saturated)
+    if code != FINAL_OK:
+        if code == FINAL_NOT_FINITE:
+            return "non-finite force after the solve"
+        if code == FINAL_SUM:
+            return f"Σ F misses the target by {err:.3g} N"
+        return "a wheel force lies outside its limits"
+    unalloc = demand - total
+    tol = s.force_residual_abs_n + s.force_residual_rel * abs(demand)
+    mobility = abs(unalloc) > max(tol, 1e-4 * f_ref * n)
+    msg = f"mobility mode: demand {demand:.1f} N beyond capacity" if mobility else ""
+    msg = (msg + f"{note}; {iterations} QP(s), {osqp_iterations} OSQP iterations").lstrip("; ")
+    mz = problem.yaw_moment_nm
+    return AllocationResult(
+        status=AllocationStatus.SATURATED if mobility else AllocationStatus.OPTIMAL,
+        torque_nm=torque, force_n=force_out, slip=slip_out, total_force_n=total,
+        yaw_moment_nm=yaw, unallocated_force_n=unalloc,
+        unallocated_yaw_moment_nm=0.0 if mz is None else mz - yaw, saturated=saturated,
+        slip_loss_w=slip_loss, driveline_loss_w=source - p_in, slip_efficiency=eta_slip,
+        driveline_efficiency=eta_drl, solve_time_us=solve_time_us, iterations=iterations,
+        p_x=p_x, p_mu=p_mu, message=msg)
