@@ -18,6 +18,8 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py
 	$(PY) -m pip install -q --disable-pip-version-check --upgrade pip
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
+	@# compile the numba kernels once, at install, into their on-disk cache
+	$(PY) -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine'
 	@touch $@
 
 demo: venv
@@ -28,6 +30,8 @@ lint: venv
 	$(VENV)/bin/mypy $(CORE)
 
 unit: venv
+	@# a kernel module may have changed since install: compile before the timed tests do
+	$(PY) -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine'
 	$(VENV)/bin/pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
 
 vcan: venv

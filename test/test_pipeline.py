@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from wheel_power_manager.allocation import AllocatorSettings
 from wheel_power_manager.config import load_surfaces, load_vehicle
 from wheel_power_manager.core.terrain import uniform_terrain
 from wheel_power_manager.core.types import AllocationStatus, Demand, SensorFrame
@@ -177,8 +178,11 @@ def test_open_loop_replay_does_not_take_commands_as_applied_torques() -> None:
 # -- the cycle on an estimate made elsewhere (the split deployment) -----------------------------
 def test_step_from_estimate_runs_the_same_cycle_as_step() -> None:
     """Fed the estimates that step() made, with the same wheel speeds, step_from_estimate
-    (and supply_estimate + step without a frame) give the same cycle, number for number."""
-    own, split, staged = Pipeline(V, TERRAIN), Pipeline(V, TERRAIN), Pipeline(V, TERRAIN)
+    (and supply_estimate + step without a frame) give the same cycle, number for number.
+    OSQP's wall-clock limit is lifted: under load it could stop one pipeline's solve and not
+    another's, and this compares three pipelines bit for bit."""
+    cfg = PipelineSettings(allocator=AllocatorSettings(osqp_time_limit_s=10.0))
+    own, split, staged = (Pipeline(V, TERRAIN, settings=cfg) for _ in range(3))
     for k in range(150):
         t = k * DT
         accel = 1.0 if k < 100 else -0.5

@@ -179,7 +179,7 @@ write_job() {
 "$PY" -c 'import can, cantools, pytest' 2>/dev/null \
     || die 90 "$PY lacks python-can/cantools/pytest"
 # compile (or load) the numba kernels here, at native speed, so the guest finds them cached
-(cd "$REPO" && PYTHONPATH="$REPO" "$PY" -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim') \
+(cd "$REPO" && PYTHONPATH="$REPO" "$PY" -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine') \
     || die 90 "importing wheel_power_manager failed on the host"
 ensure_packages
 command -v busybox >/dev/null 2>&1 || die 90 "busybox not found after installing"
