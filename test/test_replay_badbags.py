@@ -235,7 +235,8 @@ def test_ctrl_c_closes_the_output_bag(tmp_path: Path) -> None:
     out = tmp_path / "int"
     proc = subprocess.Popen([sys.executable, "-m", "wheel_power_manager.cli", "replay",
                              str(DB3), str(MCAP), "--baseline", "none", "--no-plots",
-                             "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
+                             # long enough that the signal lands mid-run however fast it is
+                             "--loop", "200", "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out / "bag").exists():
@@ -268,7 +269,8 @@ def test_killed_replay_leaves_a_readable_output(tmp_path: Path) -> None:
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "wheel_power_manager.cli", "replay",
                              str(DB3), str(MCAP), "--baseline", "none", "--no-plots",
-                             "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
+                             # long enough that the signal lands mid-run however fast it is
+                             "--loop", "200", "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     mcap = out / "bag" / "bag.mcap"
     try:
