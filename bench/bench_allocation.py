@@ -18,12 +18,18 @@ of a control cycle would).  Printed:
   on cycles where both deliver the demand), and how often a baseline cannot deliver the
   demand where the optimum can.
 
+``--yaw`` demands a yaw moment every cycle (M_z = 0.25 F_req · 1 m · sin(2π t / 4 s), more than
+the wheels can give together with the force on some cycles); the loss gap is then taken to a
+reference with both equalities exact (:func:`reference_with_yaw`), on cycles the allocator
+solves ``optimal`` cold.
+
 Run: ``.venv/bin/python bench/bench_allocation.py`` (``--quick`` for a short run).
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -32,7 +38,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test"))
-from test_alloc_reference import Batch, loss_w, reference_optimum, upper_slip
+from test_alloc_reference import (
+    Batch,
+    loss_w,
+    reference_optimum,
+    reference_with_yaw,
+    upper_slip,
+)
 
 from wheel_power_manager.allocation import STRATEGIES, make_allocator
 from wheel_power_manager.core import tire
@@ -42,6 +54,7 @@ from wheel_power_manager.core.types import AllocationProblem, AllocationStatus
 SURFACES = np.array([(1.0, 10.0, 1.9, 0.97), (0.82, 12.0, 2.3, 1.0), (0.6, 6.0, 1.6, 0.7),
                      (0.3, 5.0, 2.0, 1.0), (0.1, 4.0, 2.0, 1.0)])
 BASELINES = tuple(s for s in STRATEGIES if s != "optimal")
+_ADMM = re.compile(r"(\d+) OSQP iterations")
 
 
 @dataclass
@@ -103,7 +116,13 @@ def capacity(bt: Batch) -> np.ndarray:
     return np.asarray(tire.force_n(s_hi, bt.load, bt.mu, bt.b, bt.c, bt.e).sum(axis=1))
 
 
-def problem_at(tr: Trace, k: int, demand: float, prev: np.ndarray | None) -> AllocationProblem:
+def yaw_demand(tr: Trace, k: int, demand: float) -> float:
+    """M_z of cycle k for ``--yaw``: a quarter of the force times 1 m, swept in sign."""
+    return 0.25 * demand * float(np.sin(2.0 * np.pi * 0.01 * k / 4.0))
+
+
+def problem_at(tr: Trace, k: int, demand: float, prev: np.ndarray | None,
+               yaw: bool = False) -> AllocationProblem:
     s = tr.surf[k]
     n = tr.load.shape[1]
     return AllocationProblem(
@@ -112,13 +131,14 @@ def problem_at(tr: Trace, k: int, demand: float, prev: np.ndarray | None) -> All
         rolling_radius_m=tr.radius, efficiency_positive=tr.eta_pos,
         efficiency_negative=tr.eta_neg, max_torque_nm=tr.max_torque,
         min_torque_nm=-tr.max_torque, max_power_w=tr.max_power,
-        y_m=np.tile([1.0, -1.0], n // 2), yaw_moment_nm=None,
+        y_m=np.tile([1.0, -1.0], n // 2),
+        yaw_moment_nm=yaw_demand(tr, k, demand) if yaw else None,
         previous_torque_nm=prev, max_torque_step_nm=None if prev is None else
         np.full(n, 4e3))
 
 
 def run(n_wheels: int, cycles: int, ref_every: int, seed: int,
-        interleaved: bool = False) -> dict[str, object]:
+        interleaved: bool = False, yaw: bool = False) -> dict[str, object]:
     tr = make_trace(n_wheels, cycles, seed)
     all_rows = np.arange(cycles)
     cap = capacity(batch_of(tr, all_rows))
@@ -131,11 +151,12 @@ def run(n_wheels: int, cycles: int, ref_every: int, seed: int,
     loss_opt = np.empty(cycles)
     force_opt = np.empty((cycles, n_wheels))
     status_opt = []
+    admm = np.empty(cycles)
     loss_base = {b: np.empty(cycles) for b in BASELINES}
     ok_base = {b: np.empty(cycles, bool) for b in BASELINES}
     def run_baselines(k: int) -> None:
         # Baselines see the same problem without the rate limit (they keep no history).
-        free = problem_at(tr, k, float(demand[k]), None)
+        free = problem_at(tr, k, float(demand[k]), None, yaw)
         for b, alloc in bases.items():
             rb = alloc.allocate(free)
             loss_base[b][k] = rb.total_loss_w
@@ -143,13 +164,15 @@ def run(n_wheels: int, cycles: int, ref_every: int, seed: int,
 
     prev: np.ndarray | None = None
     for k in range(cycles):
-        prob = problem_at(tr, k, float(demand[k]), prev)
+        prob = problem_at(tr, k, float(demand[k]), prev, yaw)
         c0 = time.process_time()
         t0 = time.perf_counter()
         res = opt.allocate(prob)
         wall[k] = time.perf_counter() - t0
         cpu[k] = time.process_time() - c0
         osqp_us[k] = res.solve_time_us
+        hit = _ADMM.search(res.message)
+        admm[k] = float(hit.group(1)) if hit else np.nan
         loss_opt[k] = res.total_loss_w
         force_opt[k] = res.force_n
         status_opt.append(res.status)
@@ -169,13 +192,24 @@ def run(n_wheels: int, cycles: int, ref_every: int, seed: int,
     rows = rows[tr.demand_frac[rows] < 0.99]
     gap = np.array([])
     if rows.size:
-        bt = batch_of(tr, rows)
-        f_ref, _ = reference_optimum(bt, demand[rows])
         probe = make_allocator("optimal", n_wheels)
-        f_alloc = np.empty_like(f_ref)
+        f_alloc = np.empty((rows.size, n_wheels))
+        solved = np.empty(rows.size, bool)
         for i, k in enumerate(rows):
             probe.reset()
-            f_alloc[i] = probe.allocate(problem_at(tr, int(k), float(demand[k]), None)).force_n
+            r = probe.allocate(problem_at(tr, int(k), float(demand[k]), None, yaw))
+            f_alloc[i] = r.force_n
+            solved[i] = r.status is AllocationStatus.OPTIMAL
+        if yaw:
+            # A yaw demand the wheels cannot meet with the force has no exact reference.
+            rows, f_alloc = rows[solved], f_alloc[solved]
+            bt = batch_of(tr, rows)
+            mz = np.array([yaw_demand(tr, int(k), float(demand[k])) for k in rows])
+            f_ref = reference_with_yaw(bt, demand[rows], np.tile([1.0, -1.0], n_wheels // 2),
+                                       mz)
+        else:
+            bt = batch_of(tr, rows)
+            f_ref, _ = reference_optimum(bt, demand[rows])
         l_ref = loss_w(f_ref, bt)
         gap = (loss_w(f_alloc, bt) - l_ref) / l_ref
     savings = {}
@@ -185,7 +219,8 @@ def run(n_wheels: int, cycles: int, ref_every: int, seed: int,
         savings[b] = (float(np.median(sv)) if sv.size else float("nan"),
                       float(np.max(sv)) if sv.size else float("nan"),
                       int(np.sum(delivered & ~ok_base[b])))
-    return {"wall_us": wall * 1e6, "cpu_us": cpu * 1e6, "osqp_us": osqp_us, "gap": gap, "savings": savings,
+    return {"wall_us": wall * 1e6, "cpu_us": cpu * 1e6, "osqp_us": osqp_us, "admm": admm,
+            "gap": gap, "savings": savings,
             "n_optimal": int(delivered.sum()), "n_saturated": int(np.sum(st == "saturated")),
             "n_fallback": int(np.sum(st == "fallback")), "cycles": cycles}
 
@@ -201,20 +236,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--interleaved", action="store_true",
                         help="run the baselines between the optimal allocator's cycles (as in "
                              "a pipeline, other work evicts its caches), not after them")
+    parser.add_argument("--yaw", action="store_true",
+                        help="demand a yaw moment every cycle (see the module docstring)")
     args = parser.parse_args(argv)
     cycles = 1000 if args.quick else args.cycles
     wheels = [4, 8] if args.quick and args.wheels == [4, 8, 16, 32] else args.wheels
     print(f"allocation benchmark: {cycles} cycles per wheel count, warm-started, "
-          f"reference on every {args.ref_every}th feasible cycle")
+          f"reference on every {args.ref_every}th feasible cycle"
+          + ("; yaw moment demanded" if args.yaw else ""))
     print(f"{'wheels':>6} {'p50_us':>8} {'p99_us':>8} {'max_us':>8} {'cpu50':>6} {'cpu99':>6} "
-          f"{'cpumax':>7} {'osqp50':>7} "
+          f"{'cpumax':>7} {'osqp50':>7} {'admm':>5} "
           f"{'gap_med':>9} {'gap_max':>9} {'opt/sat/fb':>14}  savings vs baseline "
           f"(median %, max %, cycles it cannot deliver)")
     for n in wheels:
-        r = run(n, cycles, args.ref_every, args.seed, args.interleaved)
+        r = run(n, cycles, args.ref_every, args.seed, args.interleaved, args.yaw)
         w = r["wall_us"]
         c = r["cpu_us"]
         g = r["gap"]
+        admm = r["admm"]
+        assert isinstance(admm, np.ndarray)
         assert isinstance(w, np.ndarray) and isinstance(c, np.ndarray)
         assert isinstance(g, np.ndarray)
         sv = r["savings"]
@@ -225,10 +265,11 @@ def main(argv: list[str] | None = None) -> int:
         counts = f"{r['n_optimal']}/{r['n_saturated']}/{r['n_fallback']}"
         print(f"{n:>6} {np.percentile(w, 50):8.0f} {np.percentile(w, 99):8.0f} "
               f"{np.max(w):8.0f} {np.percentile(c, 50):6.0f} {np.percentile(c, 99):6.0f} "
-              f"{np.max(c):7.0f} {np.median(r['osqp_us']):7.0f} {gm} {gx} {counts:>14}  {sav}",
+              f"{np.max(c):7.0f} {np.median(r['osqp_us']):7.0f} {np.nanmean(admm):5.1f} {gm} {gx} {counts:>14}  {sav}",
               flush=True)
     print("times in µs around allocate(): p50/p99/max wall clock (noisy on a shared machine), "
-          "cpu50/cpu99/cpumax process CPU time; osqp50 = OSQP's own update+solve time, median")
+          "cpu50/cpu99/cpumax process CPU time; osqp50 = OSQP's own update+solve time, median; "
+          "admm = ADMM iterations per cycle, mean")
     return 0
 
 

@@ -353,7 +353,7 @@ def test_structured_start_is_the_qp_optimum() -> None:
             upper = np.concatenate(((demand, inf), bnd[1], np.maximum(bnd[1], 0.0),
                                     np.maximum(-bnd[0], 0.0), (0.0, 0.0)))
             x0, y0 = np.zeros(2 * n + 2), np.zeros(3 * n + 4)
-            assert dual_start(px, q, lower, upper, x0, y0)
+            assert dual_start(px, q, lower, upper, np.zeros(n), x0, y0)
             P = layout.P.copy()
             P.data = px.copy()
             ref = osqp.OSQP()
@@ -368,3 +368,66 @@ def test_structured_start_is_the_qp_optimum() -> None:
             warm.warm_start(x=x0, y=y0)
             res = warm.solve(raise_error=False)
             assert res.info.status_val == 1 and res.info.iter <= 2
+
+
+def _yaw_qp(rng: np.random.Generator, n: int, mobility: float
+            ) -> tuple[np.ndarray, ...]:
+    """A random QP of the allocator's layout with the yaw row active; ``mobility`` ≠ 0
+    puts the demand that far beyond Σ upper (in units of it) with the exact penalty."""
+    bnd = _bounds(rng, n) / 1e3
+    h = rng.uniform(0.05, 3.0, 2 * n)
+    q = np.concatenate((rng.uniform(0.0, 0.2, 2 * n), (0.0, 0.0)))
+    yhat = rng.choice([-1.0, 1.0], n) * rng.uniform(0.3, 1.2, n)
+    w = 1e3 * 0.5 * (h[:n].mean() + h[n:].mean())
+    px = np.concatenate((h, (1.0, w)))
+    inf = 1e30
+    e_lo, e_hi = 0.0, 0.0
+    if mobility:
+        demand = float(bnd[1].sum()) * (1.0 + mobility) + 0.5
+        e_hi = inf
+        q[2 * n] = 10.0 * float(np.max(q[:2 * n] + h * np.abs(np.r_[bnd[1], -bnd[0]]))) + 1.0
+    else:
+        demand = float(rng.uniform(bnd[0].sum(), bnd[1].sum()))
+    # A yaw demand that is sometimes more than the wheels can give with the force.
+    mz = float(rng.uniform(-1.0, 1.0)) * float(np.abs(yhat) @ np.abs(bnd).max(axis=0)) * 0.6
+    lower = np.concatenate(((demand, mz), bnd[0], np.zeros(2 * n), (e_lo, -inf)))
+    upper = np.concatenate(((demand, mz), bnd[1], np.maximum(bnd[1], 0.0),
+                            np.maximum(-bnd[0], 0.0), (e_hi, inf)))
+    return px, q, lower, upper, yhat
+
+
+def test_structured_start_with_a_yaw_demand_is_the_qp_optimum() -> None:
+    """With the yaw row active (two multipliers), feasible and mobility-mode demands:
+    dual_start's point against OSQP solved tightly from scratch; warm-started there OSQP
+    stops within a few iterations."""
+    rng = np.random.default_rng(31)
+    started = 0
+    for n in (2, 4, 8, 16):
+        layout = qp_layout(n)
+        a_data = layout.a_data.copy()
+        for trial in range(30):
+            px, q, lower, upper, yhat = _yaw_qp(rng, n, 0.3 if trial % 3 == 2 else 0.0)
+            a_data[layout.y_idx_p] = yhat
+            a_data[layout.y_idx_m] = -yhat
+            A = layout.A.copy()
+            A.data = a_data.copy()
+            P = layout.P.copy()
+            P.data = px.copy()
+            x0, y0 = np.zeros(2 * n + 2), np.zeros(3 * n + 4)
+            if not dual_start(px, q, lower, upper, yhat, x0, y0):
+                continue
+            started += 1
+            ref = osqp.OSQP()
+            ref.setup(P, q, A, lower, upper, verbose=False, eps_abs=1e-10, eps_rel=1e-10,
+                      max_iter=200000, polishing=True)
+            x_ref = ref.solve(raise_error=False).x
+            np.testing.assert_allclose(x0[:n] - x0[n:2 * n], x_ref[:n] - x_ref[n:2 * n],
+                                       atol=1e-5)
+            np.testing.assert_allclose(x0[2 * n:], x_ref[2 * n:], atol=1e-5, rtol=1e-6)
+            warm = osqp.OSQP()
+            warm.setup(P, q, A, lower, upper, verbose=False, check_termination=1, scaling=0,
+                       polishing=False)
+            warm.warm_start(x=x0, y=y0)
+            res = warm.solve(raise_error=False)
+            assert res.info.status_val == 1 and res.info.iter <= 2
+    assert started >= 110  # of 120: the Newton on two multipliers converges

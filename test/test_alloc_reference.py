@@ -5,7 +5,9 @@ brakes at the optimum) the KKT conditions are: every wheel not on a bound has th
 marginal loss dℓ_i/dF = λ.  The reference finds λ by bisection and, for each λ, each wheel's
 force by a bisection on its slip (the marginal loss is explicit in the slip: F(s) is the Magic
 Formula, ds/dF = 1/F'(s)), all vectorised over a batch of problems.  It uses only the core
-tyre functions, not the allocator's loss model.
+tyre functions, not the allocator's loss model.  With a yaw moment demanded as well
+(:func:`reference_with_yaw`) the common marginal loss becomes λ_F + y_i λ_M, found by a
+bisection on λ_M around the one on λ_F.
 """
 
 from __future__ import annotations
@@ -122,6 +124,57 @@ def reference_optimum(bt: Batch, demand: np.ndarray) -> tuple[np.ndarray, np.nda
     return f_lo + np.clip(w, 0.0, 1.0)[:, None] * (f_up - f_lo), capacity
 
 
+def reference_with_yaw(bt: Batch, demand: np.ndarray, y: np.ndarray, mz: np.ndarray,
+                       n_bisect: int = 40) -> np.ndarray:
+    """The minimum-loss split with Σ F = demand and Σ y F = mz both exact (drive only, as
+    :func:`reference_optimum`): every wheel off its bounds has the marginal loss
+    λ_F + y_i λ_M.  Bisection on λ_M (Σ y F grows with it), inside it on λ_F, inside that on
+    each wheel's slip; the innermost Σ F is interpolated between the λ_F brackets."""
+    s_hi = upper_slip(bt)
+    f_hi = np.where(bt.mask, _force(s_hi, bt), 0.0)
+    g0 = np.where(bt.mask, 1.0 / bt.eta - 1.0, np.inf)
+    g_hi = np.where(bt.mask, marginal_loss(s_hi, bt), -np.inf)
+    span = float(np.max(g_hi) - np.min(g0)) + 1.0
+    yy = y[None, :]
+
+    def forces_at(lam: np.ndarray) -> np.ndarray:
+        lo = np.zeros_like(s_hi)
+        hi = s_hi.copy()
+        for _ in range(45):
+            mid = 0.5 * (lo + hi)
+            above = marginal_loss(mid, bt) > lam
+            hi = np.where(above, mid, hi)
+            lo = np.where(above, lo, mid)
+        f = _force(0.5 * (lo + hi), bt)
+        f = np.where(lam <= g0, 0.0, f)
+        f = np.where(lam >= g_hi, f_hi, f)
+        return np.where(bt.mask, f, 0.0)
+
+    def split(lam_m: np.ndarray) -> np.ndarray:
+        a_lo = np.full_like(lam_m, -span - np.max(np.abs(y)) * span)
+        a_hi = -a_lo
+        for _ in range(n_bisect):
+            mid = 0.5 * (a_lo + a_hi)
+            too_much = forces_at(mid[:, None] + yy * lam_m[:, None]).sum(axis=1) > demand
+            a_hi = np.where(too_much, mid, a_hi)
+            a_lo = np.where(too_much, a_lo, mid)
+        f_lo = forces_at(a_lo[:, None] + yy * lam_m[:, None])
+        f_up = forces_at(a_hi[:, None] + yy * lam_m[:, None])
+        t_lo, t_up = f_lo.sum(axis=1), f_up.sum(axis=1)
+        w = np.where(t_up > t_lo, (demand - t_lo) / np.where(t_up > t_lo, t_up - t_lo, 1.0),
+                     0.5)
+        return np.asarray(f_lo + np.clip(w, 0.0, 1.0)[:, None] * (f_up - f_lo))
+
+    m_lo = np.full(demand.shape, -span)
+    m_hi = np.full(demand.shape, span)
+    for _ in range(n_bisect):
+        mid = 0.5 * (m_lo + m_hi)
+        too_much = (split(mid) * yy).sum(axis=1) > mz
+        m_hi = np.where(too_much, mid, m_hi)
+        m_lo = np.where(too_much, m_lo, mid)
+    return split(0.5 * (m_lo + m_hi))
+
+
 def random_batch(rng: np.random.Generator, n_problems: int, n_max: int = 32) -> Batch:
     """Random problems: 4–n_max wheels (even), mixed surfaces under different wheels,
     loads 3–45 kN, efficiencies 0.85–0.99, radii 0.3–0.65 m, speeds 0.5–30 m/s; torque and
@@ -204,3 +257,42 @@ def test_reference_beats_a_general_nlp_solver() -> None:
             if res.success and abs(np.sum(res.x) * scale - demand[k]) < 1e-3 * demand[k]:
                 best = min(best, fun(res.x))
         assert loss_ref[k] <= best * (1 + 1e-6) + 1e-6
+
+
+def test_reference_with_yaw_meets_both_rows_and_beats_slsqp() -> None:
+    """The yaw reference meets Σ F and Σ y F, and scipy SLSQP with both equalities never
+    finds a lower loss."""
+    rng = np.random.default_rng(13)
+    bt = random_batch(rng, 10, n_max=8)
+    s_hi = upper_slip(bt)
+    f_hi = np.where(bt.mask, _force(s_hi, bt), 0.0)
+    y = np.tile([1.0, -1.0], 4)
+    demand = 0.5 * f_hi.sum(axis=1)
+    mz = 0.1 * demand * rng.uniform(-1.0, 1.0, 10)
+    f_ref = reference_with_yaw(bt, demand, y, mz)
+    ym = np.where(bt.mask, y[None, :], 0.0)
+    np.testing.assert_allclose(f_ref.sum(axis=1), demand, rtol=1e-7)
+    assert np.all(f_ref >= 0.0) and np.all(f_ref <= f_hi * (1 + 1e-9) + 1e-9)
+    loss_ref = loss_w(f_ref, bt)
+    checked = 0
+    for k in range(10):
+        n = int(bt.mask[k].sum())
+        sub = Batch(*(getattr(bt, name)[k:k + 1, :n] if name != "speed" else bt.speed[k:k + 1]
+                      for name in Batch.__dataclass_fields__))
+        scale = float(np.max(f_hi[k, :n]))
+
+        def fun(x: np.ndarray, sub: Batch = sub, scale: float = scale) -> float:
+            return float(loss_w(x[None, :] * scale, sub)[0])
+
+        cons = [{"type": "eq", "fun": lambda x, k=k: float(np.sum(x) - demand[k] / scale)},
+                {"type": "eq", "fun": lambda x, k=k, n=n: float(
+                    np.dot(y[:n], x) - mz[k] / scale)}]
+        res = minimize(fun, np.minimum(np.full(n, demand[k] / n / scale), f_hi[k, :n] / scale),
+                       method="SLSQP", bounds=[(0.0, f_hi[k, i] / scale) for i in range(n)],
+                       constraints=cons, options={"ftol": 1e-12, "maxiter": 500})
+        # A yaw moment the wheels cannot give with the force has no exact reference.
+        if res.success and abs(np.dot(y[:n], res.x) * scale - mz[k]) < 1e-6 * demand[k]:
+            checked += 1
+            assert abs(np.dot(ym[k], f_ref[k]) - mz[k]) < 1e-6 * demand[k]
+            assert loss_ref[k] <= fun(res.x) * (1 + 1e-6) + 1e-6
+    assert checked >= 3  # SLSQP often stops early on this problem; the rest are judged

@@ -54,8 +54,9 @@ class OptimalAllocator:
         self._layout = layout
         self._a_data = layout.a_data.copy()
         self._y_cached = np.full(n, np.nan)  # NaN ≠ anything: the first cycle sets the row
-        # Each QP starts from its structured optimum (qp_start.py) when no yaw moment is
-        # demanded, so OSQP's first termination check passes: check every iteration
+        self._yhat = np.zeros(n)  # the yaw row's coefficients y / y_ref, for the start
+        # Each QP starts from its structured optimum (qp_start.py), so OSQP's first
+        # termination check passes: check every iteration
         # (check_termination=1).  The variables are scaled to O(1) here, and OSQP's own data
         # scaling would be recomputed on every P update (20 µs instead of 4 µs for 8
         # wheels): off.  The rho adaptation interval is fixed (a multiple of
@@ -145,7 +146,7 @@ class OptimalAllocator:
         for iterations in range(1, s.max_relinearisations + 1):
             target, started = prepare_qp(m0, f0, bnd, f_ref, y_ref, demand, has_yaw, mz_value,
                                          s.yaw_weight, s.structured_start, px, q, lower,
-                                         upper, x0, y0)
+                                         upper, self._yhat, x0, y0)
             use_osqp = True
             if started > 0.0 and trust_start and iterations < s.max_relinearisations:
                 # The structured optimum of this QP as the SQP step.  OSQP solves the QP
@@ -230,7 +231,8 @@ class OptimalAllocator:
     # ------------------------------------------------------------------ helpers
     def _update_yaw_row(self, y_ref: float) -> None:
         y = self._inp[I_Y]
-        self._a_data[self._layout.y_idx_p] = y / y_ref
+        self._yhat[:] = y / y_ref
+        self._a_data[self._layout.y_idx_p] = self._yhat
         self._a_data[self._layout.y_idx_m] = -y / y_ref
         self._solver.update(Ax=self._a_data.copy())
 

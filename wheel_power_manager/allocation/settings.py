@@ -24,10 +24,10 @@ class AllocatorSettings:
     osqp_time_limit_s: float = 1e-2
     osqp_eps_abs: float = 1e-6
     osqp_eps_rel: float = 1e-6
-    #: when no yaw moment is demanded, take each QP's structured optimum (qp_start.py) as
-    #: the SQP step and warm-start OSQP there; OSQP then solves only the QP whose point is
-    #: returned (and every QP after a start it did not confirm).  False: OSQP solves every
-    #: QP from its last iterate
+    #: take each QP's structured optimum (qp_start.py: one multiplier, or two with a yaw
+    #: demand) as the SQP step and warm-start OSQP there; OSQP then solves only the QP whose
+    #: point is returned (and every QP after a start it did not confirm).  False: OSQP
+    #: solves every QP from its last iterate
     structured_start: bool = True
     #: weight of the yaw-moment slack relative to the (scaled) loss curvature
     yaw_weight: float = 1e3

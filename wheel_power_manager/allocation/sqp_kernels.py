@@ -118,16 +118,17 @@ def relinearise(f0: F64, f1: F64, m0: F64, m1: F64, con: F64, bnd: F64, px: F64,
 
 @kernel("UniTuple(float64, 2)(float64[:, :], float64[:], float64[:, :], float64, float64, "
         "float64, boolean, float64, float64, boolean, float64[:], float64[:], float64[:], "
-        "float64[:], float64[:], float64[:])")
+        "float64[:], float64[:], float64[:], float64[:])")
 def prepare_qp(model: F64, f0: F64, bnd: F64, f_ref: float, y_ref: float, demand: float,
                has_yaw: bool, yaw_moment: float, yaw_weight: float, structured: bool,
-               px: F64, q: F64, lower: F64, upper: F64, x0: F64,
+               px: F64, q: F64, lower: F64, upper: F64, yhat: F64, x0: F64,
                y0: F64) -> tuple[float, float]:
-    """cycle_kernels.qp_vectors, then (when ``structured``) qp_start.dual_start.  Returns
-    (target, 1.0 when (x0, y0) hold a start point else 0.0)."""
+    """cycle_kernels.qp_vectors, then (when ``structured``) qp_start.dual_start with the
+    yaw row's coefficients ``yhat``.  Returns (target, 1.0 when (x0, y0) hold a start point
+    else 0.0)."""
     target = qp_vectors(model, f0, bnd, f_ref, y_ref, demand, has_yaw, yaw_moment, yaw_weight,
                         px, q, lower, upper)
-    started = structured and dual_start(px, q, lower, upper, x0, y0)
+    started = structured and dual_start(px, q, lower, upper, yhat, x0, y0)
     return target, 1.0 if started else 0.0
 
 
