@@ -14,6 +14,7 @@ from test_alloc_reference import (
     problem_of,
     random_batch,
     reference_optimum,
+    reference_with_yaw,
     upper_slip,
 )
 
@@ -213,3 +214,89 @@ def test_own_residual_check_rejects_and_falls_back() -> None:
     assert "misses the target" in res.message
     np.testing.assert_allclose(res.force_n, 40000.0 * prob.normal_load_n / prob.normal_load_n.sum())
     assert AllocatorSettings().peak_margin == PEAK_MARGIN
+
+
+N_YAW = 240
+
+
+def test_yaw_demand_against_the_reference_with_both_equalities() -> None:
+    """Random problems with a yaw moment demanded, each solved cold with the two-multiplier
+    structured start and with OSQP alone (structured_start=False): against the exact
+    reference both are within 10⁻⁴ of its loss (the yaw row is a heavily weighted soft
+    constraint, so slightly below it is possible), the start no worse than OSQP alone, and
+    the start needs far fewer ADMM iterations."""
+    rng = np.random.default_rng(77)
+    bt = random_batch(rng, N_YAW, n_max=16)
+    f_hi = _capacity(bt)
+    demand = rng.uniform(0.2, 0.8, size=N_YAW) * f_hi.sum(axis=1)
+    mz = 0.1 * demand * rng.uniform(-1.0, 1.0, size=N_YAW)
+    y = np.tile([1.0, -1.0], 8)
+    f_ref = reference_with_yaw(bt, demand, y, mz)
+    ym = np.where(bt.mask, y[None, :], 0.0)
+    exact = np.abs((f_ref * ym).sum(axis=1) - mz) < 1e-6 * demand
+    gaps: dict[bool, list[float]] = {True: [], False: []}
+    admm = {True: 0, False: 0}
+    for structured in (True, False):
+        settings = dataclasses.replace(SETTINGS, structured_start=structured)
+        allocators: dict[int, OptimalAllocator] = {}
+        for k in map(int, np.flatnonzero(exact)):
+            n = int(bt.mask[k].sum())
+            alloc = allocators.setdefault(n, OptimalAllocator(n, settings))
+            alloc.reset()
+            prob = dataclasses.replace(problem_of(bt, k, demand[k]),
+                                       yaw_moment_nm=float(mz[k]))
+            res = alloc.allocate(prob)
+            assert res.status is AllocationStatus.OPTIMAL, res.message
+            assert abs(res.total_force_n - demand[k]) <= 1e-3 * demand[k]
+            assert abs(res.yaw_moment_nm - mz[k]) <= 1e-2 * demand[k]
+            admm[structured] += int(res.message.split(" OSQP iterations")[0].split()[-1])
+            padded = np.zeros(bt.mask.shape[1])
+            padded[:n] = res.force_n
+            one = _one(bt, k)
+            lr = float(loss_w(f_ref[k:k + 1], one)[0])
+            gaps[structured].append((float(loss_w(padded[None], one)[0]) - lr) / lr)
+    assert exact.sum() >= 150
+    new, old = np.array(gaps[True]), np.array(gaps[False])
+    assert new.max() <= 1e-4, f"worst gap {new.max():.2e}"
+    assert new.min() >= -1e-3  # the yaw moment missed by ≤ 1 % of the force, see above
+    assert new.max() <= old.max() + 1e-6 and np.median(np.abs(new)) <= \
+        np.median(np.abs(old)) + 1e-7
+    assert admm[True] * 5 < admm[False]
+
+
+def test_unreachable_yaw_moment_and_force_are_both_reported() -> None:
+    """A yaw demand beyond what the wheels can give, in mobility mode (SATURATED, the
+    missing force and the missing yaw moment both reported) and with a feasible force (the
+    yaw moment yields, the force is delivered, and the status still says SATURATED: the
+    demand was not met); limits held."""
+    mu = np.array([0.9, 0.3, 0.9, 0.3, 0.9, 0.3, 0.9, 0.3])
+    for demand, mz in ((1e6, 4e5), (40000.0, 2e5), (1e6, -4e5)):
+        prob = _truck_problem(friction=mu, required_force_n=demand, yaw_moment_nm=mz)
+        res = OptimalAllocator(8, SETTINGS).allocate(prob)
+        assert abs(res.unallocated_yaw_moment_nm) > 1e3
+        assert res.unallocated_yaw_moment_nm == pytest.approx(mz - res.yaw_moment_nm)
+        assert np.sign(res.unallocated_yaw_moment_nm) == np.sign(mz)
+        assert res.status is AllocationStatus.SATURATED, res.message
+        assert "yaw moment" in res.message
+        if demand > 1e5:
+            assert res.unallocated_force_n > 1e3
+        else:
+            assert res.total_force_n == pytest.approx(demand, rel=1e-4)
+        assert res.unallocated_force_n == pytest.approx(demand - res.total_force_n, abs=1e-6)
+        assert np.all(np.isfinite(res.torque_nm))
+        assert np.all(np.abs(res.force_n) <= mu * prob.normal_load_n * (1 + 1e-9))
+
+
+def test_yaw_demand_is_deterministic() -> None:
+    """The same yaw problem solved cold twice, and by two allocators, gives the same bits."""
+    mu = np.array([0.9, 0.9, 0.4, 0.9, 0.2, 0.9, 0.9, 0.6])
+    prob = _truck_problem(friction=mu, yaw_moment_nm=-8000.0)
+    a, b = OptimalAllocator(8), OptimalAllocator(8)
+    first = a.allocate(prob)
+    a.reset()
+    again = a.allocate(prob)
+    other = b.allocate(prob)
+    for res in (again, other):
+        assert np.array_equal(res.force_n, first.force_n)
+        assert np.array_equal(res.torque_nm, first.torque_nm)
+        assert res.status is first.status

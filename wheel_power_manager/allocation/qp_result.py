@@ -1,6 +1,6 @@
 """The optimal allocator's final checks and result, from its work arrays in one kernel call
 (result_kernels.finish_cycle).  result.build_result is the numpy form of the same numbers
-(the fallback and the baselines use it; the tests compare the two)."""
+(the fallback uses it; the tests compare the two)."""
 
 from __future__ import annotations
 
@@ -39,13 +39,23 @@ def finish(problem: AllocationProblem, inp: np.ndarray, force: np.ndarray, slip:
     tol = s.force_residual_abs_n + s.force_residual_rel * abs(demand)
     mobility = abs(unalloc) > max(tol, 1e-4 * f_ref * n)
     msg = f"mobility mode: demand {demand:.1f} N beyond capacity" if mobility else ""
-    msg = (msg + f"{note}; {iterations} QP(s), {osqp_iterations} OSQP iterations").lstrip("; ")
     mz = problem.yaw_moment_nm
+    # A yaw moment the wheels cannot give is a saturation too (the force may still be met).
+    # The yaw row is a heavily weighted soft constraint, so it yields a little wherever that
+    # is much cheaper: only a miss beyond 1 % of the demand's scale (|M_z| + |F_xΣ| at the
+    # largest lever arm) says the wheels cannot give it.
+    yaw_miss = 0.0 if mz is None else mz - yaw
+    lever = max(float(np.max(np.abs(problem.y_m))) if n else 0.0, 1.0)
+    if abs(yaw_miss) > 0.01 * (abs(yaw_miss + yaw) + abs(demand) * lever) + tol * lever:
+        msg = ((msg + "; ") if msg else "") + (
+            f"mobility mode: yaw moment {mz:.1f} N·m beyond capacity by {yaw_miss:.1f}")
+        mobility = True
+    msg = (msg + f"{note}; {iterations} QP(s), {osqp_iterations} OSQP iterations").lstrip("; ")
     return AllocationResult(
         status=AllocationStatus.SATURATED if mobility else AllocationStatus.OPTIMAL,
         torque_nm=torque, force_n=force_out, slip=slip_out, total_force_n=total,
         yaw_moment_nm=yaw, unallocated_force_n=unalloc,
-        unallocated_yaw_moment_nm=0.0 if mz is None else mz - yaw, saturated=saturated,
+        unallocated_yaw_moment_nm=yaw_miss, saturated=saturated,
         slip_loss_w=slip_loss, driveline_loss_w=source - p_in, slip_efficiency=eta_slip,
         driveline_efficiency=eta_drl, solve_time_us=solve_time_us, iterations=iterations,
         p_x=p_x, p_mu=p_mu, message=msg)

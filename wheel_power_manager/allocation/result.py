@@ -1,7 +1,7 @@
 """Turning per-wheel forces into an :class:`AllocationResult` (losses, efficiencies, mobility
 indices, saturation flags) with numpy and core/efficiency.py, and the safe fallback split
-used whenever anything is wrong.  The baselines and the fallback use this form; the optimal
-allocator computes the same numbers in a kernel (qp_result.py)."""
+used whenever anything is wrong.  The fallback uses this form; the baselines and the optimal
+allocator compute the same numbers in kernels (result_kernels.py)."""
 
 from __future__ import annotations
 
