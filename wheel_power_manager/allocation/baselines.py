@@ -1,74 +1,96 @@
 """The drivelines the optimum is compared against, behind the same interface: open
 differentials (equal torque), a fixed load-proportional split, and a locked driveline (wheel
-speeds tied by the kinematics, forces follow and can be negative: circulating power)."""
+speeds tied by the kinematics, forces follow and can be negative: circulating power).
+
+A cycle is three kernel calls on work arrays allocated once: staging and checking the
+problem (staging.stage), the bounds, the split and its clipping onto the bounds and the power
+limit (baseline_kernels.baseline_cycle), and the result's quantities
+(result_kernels.result_quantities, the numbers of result.build_result).  The replay runs a
+baseline beside the optimal allocator every cycle, so it must cost no more than the optimum.
+"""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from ..core import tire
 from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
-from ..core.vehicle import FloatArray
 from ..errors import InputError
-from .problem import (
-    ForceBounds,
-    check_structure,
-    find_bad_numbers,
-    force_bounds,
-    power_safe_forces,
-    tyres_of,
-)
-from .result import build_result, fallback_result, load_proportional_forces
+from .baseline_kernels import EQUAL_TORQUE, LOAD_PROPORTIONAL, LOCKED, baseline_cycle
+from .cycle_kernels import N_BPART, N_INPUT, STAGE_BAD_NUMBER, STAGE_BAD_SHAPE
+from .problem import check_structure, describe_bad_numbers
+from .result import fallback_result
+from .result_kernels import result_quantities
 from .settings import AllocatorSettings
+from .staging import stage
 
-_LOCKED_BISECTIONS = 60
+_NO_SPEEDS = np.zeros(0)
 
 
 class _Baseline:
-    """Shared checks and result assembly; subclasses give ``_forces``."""
+    """Shared checks and result assembly; subclasses name their strategy (``_kind``)."""
 
     name = "baseline"
+    _kind = EQUAL_TORQUE
 
     def __init__(self, n_wheels: int, settings: AllocatorSettings | None = None) -> None:
         if n_wheels < 1:
             raise ValueError("n_wheels must be ≥ 1")
         self._n = n_wheels
         self._s = settings or AllocatorSettings()
+        self._inp = np.zeros((N_INPUT, n_wheels))
+        self._bparts = np.zeros((N_BPART, n_wheels))
+        self._bnd = np.zeros((2, n_wheels))
 
     def reset(self) -> None:
         """Baselines keep no state."""
 
     def allocate(self, problem: AllocationProblem) -> AllocationResult:
-        n = check_structure(problem)
-        if n != self._n:
-            raise InputError(f"problem has {n} wheels, this allocator was built for {self._n}")
-        bad = find_bad_numbers(problem)
-        if bad is not None:
-            return fallback_result(problem, self._s, f"{self.name}: invalid input")
-        bounds = force_bounds(problem, self._s.peak_margin)
-        force, slip = self._forces(problem, bounds)
-        force = np.clip(force, bounds.lower_n, bounds.upper_n)
-        # The power limit moves with the slip (V_t): reduce onto a safe point at this slip.
-        clipped = power_safe_forces(problem, force, slip)
-        if not np.array_equal(clipped, force):
-            slip = np.where(clipped == force, slip, self._slip_of(problem, clipped))
-            force = clipped
-        if not np.all(np.isfinite(force)) or not np.all(np.isfinite(slip)):
-            return fallback_result(problem, self._s, f"{self.name}: non-finite result")
-        short = problem.required_force_n - float(np.sum(force))
-        tol = self._s.force_residual_abs_n + 1e-4 * abs(problem.required_force_n)
-        status = AllocationStatus.SATURATED if abs(short) > tol else AllocationStatus.BASELINE
-        msg = f"{self.name}: cannot deliver {short:.1f} N of the demand" if abs(short) > tol else ""
-        return build_result(problem, force, slip, status, bounds, self._s, message=msg)
-
-    @staticmethod
-    def _slip_of(problem: AllocationProblem, force: FloatArray) -> FloatArray:
-        t = tyres_of(problem)
-        return tire.slip_from_force(force, t.normal_load_n, t.friction, t.b, t.c, t.e)
-
-    def _forces(self, problem: AllocationProblem,
-                bounds: ForceBounds) -> tuple[FloatArray, FloatArray]:
-        raise NotImplementedError
+        code = stage(problem, self._inp)
+        if code == STAGE_BAD_SHAPE:
+            n = check_structure(problem)  # raises for a malformed problem
+            if n != self._n:
+                raise InputError(f"problem has {n} wheels, this allocator was built for "
+                                 f"{self._n}")
+            # The right length, but wheel speeds that are not a float array (a list).
+            problem = replace(problem, wheel_speed_radps=np.asarray(problem.wheel_speed_radps,
+                                                                    dtype=float))
+            code = stage(problem, self._inp)
+        s = self._s
+        if code == STAGE_BAD_NUMBER and describe_bad_numbers(problem) is not None:
+            return fallback_result(problem, s, f"{self.name}: invalid input")
+        n = self._n
+        force = np.empty(n)
+        slip = np.empty(n)
+        speed = float(problem.speed_mps)
+        demand = float(problem.required_force_n)
+        has_rate = problem.previous_torque_nm is not None and \
+            problem.max_torque_step_nm is not None
+        w = problem.wheel_speed_radps
+        speeds = _NO_SPEEDS if w is None else np.asarray(w, dtype=float)
+        finite = baseline_cycle(self._kind, self._inp, s.peak_margin, has_rate, speed, demand,
+                                w is not None, speeds, self._bparts, self._bnd, force, slip)
+        if not finite:
+            return fallback_result(problem, s, f"{self.name}: non-finite result")
+        torque = np.empty(n)
+        saturated = np.empty(n, dtype=bool)
+        (total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
+         p_mu) = result_quantities(self._inp, speed, demand, force, slip, self._bnd,
+                                   s.saturation_fraction, torque, saturated)
+        short = demand - total
+        tol = s.force_residual_abs_n + 1e-4 * abs(demand)
+        short_of_demand = abs(short) > tol
+        mz = problem.yaw_moment_nm
+        return AllocationResult(
+            status=AllocationStatus.SATURATED if short_of_demand else AllocationStatus.BASELINE,
+            torque_nm=torque, force_n=force, slip=slip, total_force_n=total,
+            yaw_moment_nm=yaw, unallocated_force_n=short,
+            unallocated_yaw_moment_nm=0.0 if mz is None else mz - yaw, saturated=saturated,
+            slip_loss_w=slip_loss, driveline_loss_w=source - p_in, slip_efficiency=eta_slip,
+            driveline_efficiency=eta_drl, solve_time_us=0.0, iterations=0, p_x=p_x, p_mu=p_mu,
+            message=(f"{self.name}: cannot deliver {short:.1f} N of the demand"
+                     if short_of_demand else ""))
 
 
 class EqualTorqueAllocator(_Baseline):
@@ -76,31 +98,14 @@ class EqualTorqueAllocator(_Baseline):
     least grip (or torque headroom) limits them all."""
 
     name = "equal_torque"
-
-    def _forces(self, problem: AllocationProblem,
-                bounds: ForceBounds) -> tuple[FloatArray, FloatArray]:
-        r = problem.rolling_radius_m
-        demand = problem.required_force_n
-        driven = (problem.max_torque_nm > 0.0) if demand >= 0.0 else (problem.min_torque_nm < 0.0)
-        if not np.any(driven):
-            return np.zeros(self._n), np.zeros(self._n)
-        torque = demand / float(np.sum(1.0 / r[driven]))
-        cap_hi = float(np.min((bounds.upper_n * r)[driven]))
-        cap_lo = float(np.max((bounds.lower_n * r)[driven]))
-        torque = min(max(torque, cap_lo), cap_hi)
-        force = np.where(driven, torque / r, 0.0)
-        return np.asarray(force, dtype=float), self._slip_of(problem, force)
+    _kind = EQUAL_TORQUE
 
 
 class LoadProportionalAllocator(_Baseline):
     """F_i ∝ R_z,i, clipped to each wheel's limits (a fixed-ratio, load-aware driveline)."""
 
     name = "load_proportional"
-
-    def _forces(self, problem: AllocationProblem,
-                bounds: ForceBounds) -> tuple[FloatArray, FloatArray]:
-        force = load_proportional_forces(problem, bounds)
-        return force, self._slip_of(problem, force)
+    _kind = LOAD_PROPORTIONAL
 
 
 class LockedAllocator(_Baseline):
@@ -111,36 +116,4 @@ class LockedAllocator(_Baseline):
     others drive: power circulates through the driveline."""
 
     name = "locked"
-
-    def _forces(self, problem: AllocationProblem,
-                bounds: ForceBounds) -> tuple[FloatArray, FloatArray]:
-        t = tyres_of(problem)
-        driven = (problem.max_torque_nm > 0.0) | (problem.min_torque_nm < 0.0)
-        if not np.any(driven):
-            return np.zeros(self._n), np.zeros(self._n)
-        ratio = np.ones(self._n)
-        w = problem.wheel_speed_radps
-        if w is not None:
-            wd = np.asarray(w, dtype=float)[driven]
-            if np.all(np.isfinite(wd)) and np.all(wd > 0.0):
-                ratio[driven] = wd / float(np.mean(wd))
-        vt_unit = ratio * problem.rolling_radius_m  # V_t,i per unit common wheel speed
-        s_pk = tire.peak_slip(t.b, t.c, t.e) * (1.0 - 1e-6)
-
-        def forces_at(u: float) -> tuple[FloatArray, FloatArray]:
-            # u = V_x / ω_common: s_i = 1 − u / (ratio_i r_i), held on the stable branch.
-            slip = np.clip(1.0 - u / vt_unit, -s_pk, s_pk)
-            return np.where(driven, tire.force_n(slip, t.normal_load_n, t.friction, t.b, t.c,
-                                                 t.e), 0.0), slip
-
-        demand = problem.required_force_n
-        lo_u, hi_u = 0.0, 3.0 * float(np.max(vt_unit[driven]))
-        for _ in range(_LOCKED_BISECTIONS):
-            mid = 0.5 * (lo_u + hi_u)
-            total = float(np.sum(forces_at(mid)[0]))
-            if total > demand:
-                lo_u = mid  # too much force: the wheels turn too fast, raise u
-            else:
-                hi_u = mid
-        force, slip = forces_at(0.5 * (lo_u + hi_u))
-        return np.asarray(force, dtype=float), np.asarray(np.where(driven, slip, 0.0))
+    _kind = LOCKED
