@@ -6,7 +6,9 @@
    - suite side: receive + decode the 8 drive status frames (E2E check included);
    - drive side: receive + decode the command frames;
    - one-way latency: ``send()`` returns → the frame is in the other bus's receive queue.
-   p50 / p99 / max in µs.
+   p50 / p99 / max in µs. The codec's share (encode; decode with the E2E check) is printed
+   under each row: the rest is ``CanBus.send``/``receive`` and python-can's virtual bus
+   (a ``deepcopy`` of every frame and a queue hand-off to the Notifier thread).
 2. Bus load in % with the default DBC at 100 Hz, 500 Hz and 1 kHz, classic CAN at 500 kbit/s
    and CAN FD at 500 kbit/s / 2 Mbit/s (BRS), from frame bit lengths with worst-case stuffing:
 
@@ -106,16 +108,21 @@ def cycle_costs(n_cycles: int, fd: bool) -> None:
     drive = DrivelineCodec.from_yaml(default_map_path(), fd=fd)
     cfg = CanBusConfig(interface="virtual", channel=f"bench-{os.getpid()}-{fd}", fd=fd)
     enc, dec_status, dec_cmd, latency = [], [], [], []
+    # the codec's share alone (encode / decode of already received frames)
+    enc_only, dec_status_only = [], []
     rng = np.random.default_rng(7)
     with CanBus(cfg, tx_ids=suite.command_ids) as sb, CanBus(cfg) as db:
         for k in range(n_cycles):
             t_s = 0.01 * k
             torque = rng.uniform(-5000.0, 5000.0, 8)
             t0 = time.perf_counter()
-            report = sb.send(suite.encode_command(torque))
+            msgs = suite.encode_command(torque)
+            ta = time.perf_counter()
+            report = sb.send(msgs)
             t1 = time.perf_counter()
             assert report.ok
             enc.append(t1 - t0)
+            enc_only.append(ta - t0)
             _wait_queued(db, len(suite.command_ids))
             latency.append(time.perf_counter() - t1)
             t2 = time.perf_counter()
@@ -126,13 +133,19 @@ def cycle_costs(n_cycles: int, fd: bool) -> None:
                      for i in range(8)])
             _wait_queued(sb, 8)
             t3 = time.perf_counter()
-            st = [suite.decode(m, t_s) for m in sb.receive()]
-            dec_status.append(time.perf_counter() - t3)
+            frames = sb.receive()
+            tb = time.perf_counter()
+            st = [suite.decode(m, t_s) for m in frames]
+            t4 = time.perf_counter()
+            dec_status.append(t4 - t3)
+            dec_status_only.append(t4 - tb)
             assert len(st) == 8 and all(s is not None for s in st)
     kind = "CAN FD (1 frame)" if fd else "classic (3 frames)"
     print(f"\n8 wheels, {kind}, {n_cycles} cycles on python-can virtual:")
     print(f"  suite  encode+send command      {_pct(enc)}")
+    print(f"    of which encode (codec)       {_pct(enc_only)}")
     print(f"  suite  receive+decode 8 status  {_pct(dec_status)}")
+    print(f"    of which decode (codec, E2E)  {_pct(dec_status_only)}")
     print(f"  drive  receive+decode command   {_pct(dec_cmd)}")
     print(f"  one-way latency send->queued    {_pct(latency)}")
 

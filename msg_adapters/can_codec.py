@@ -13,9 +13,8 @@ in :meth:`DrivelineCodec.rx_counters`.
 
 from __future__ import annotations
 
-import enum
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,78 +25,27 @@ import numpy.typing as npt
 
 from wheel_power_manager.errors import CanError, ConfigError
 
+from .can_frames import (
+    FAULT_BY_RAW,
+    STATE_BY_RAW,
+    CommandFrame,
+    Decoded,
+    DriveFault,
+    DriveState,
+    DriveStatus,
+    Heartbeat,
+    SuiteState,
+    drive_status,
+)
+from .can_layout import MessageLayout, build_layout
 from .can_map import CanMap, load_can_map
-from .e2e import E2ECounters, E2EReceiver, E2ESender, E2EStatus
+from .e2e import ACCEPTED, E2ECounters, E2EReceiver, E2ESender, E2EStatus
+
+__all__ = ["CommandFrame", "Decoded", "DriveFault", "DriveState", "DriveStatus",
+           "DrivelineCodec", "Heartbeat", "SuiteState", "default_map_path"]
 
 FloatArray = npt.NDArray[np.float64]
 _TORQUE_UNITS = {"Nm", "N*m", "N.m", "N m"}
-
-
-class DriveState(enum.IntEnum):
-    OFF = 0
-    READY = 1
-    ACTIVE = 2
-    FAULT = 3
-    #: no valid command for the timeout: the drive applies zero torque
-    TIMEOUT = 4
-
-
-class DriveFault(enum.IntFlag):
-    NONE = 0
-    OVERTEMP = 1
-    OVERCURRENT = 2
-    ENCODER = 4
-    CMD_TIMEOUT = 8
-    CMD_CRC = 16
-    CMD_COUNTER = 32
-    UNDERVOLTAGE = 64
-    INTERNAL = 128
-
-
-class SuiteState(enum.IntEnum):
-    INIT = 0
-    RUN = 1
-    DEGRADED = 2
-    SAFE_STOP = 3
-    SHUTDOWN = 4
-
-
-@dataclass(frozen=True)
-class CommandFrame:
-    """One accepted torque-command frame: torques for the wheels it carries, N·m."""
-
-    t_s: float
-    message_name: str
-    wheel_index: tuple[int, ...]
-    torque_nm: tuple[float, ...]
-    enable: bool
-    e2e: E2EStatus
-
-
-@dataclass(frozen=True)
-class DriveStatus:
-    """One accepted status frame of the drive of wheel ``wheel_index``."""
-
-    t_s: float
-    wheel_index: int
-    speed_radps: float
-    torque_nm: float
-    temperature_c: float
-    state: DriveState
-    faults: DriveFault
-    e2e: E2EStatus
-
-
-@dataclass(frozen=True)
-class Heartbeat:
-    t_s: float
-    state: SuiteState
-    n_wheels: int
-    tx_errors: int
-    e2e: E2EStatus
-
-
-Decoded = CommandFrame | DriveStatus | Heartbeat
 
 
 @dataclass(frozen=True)
@@ -147,7 +95,7 @@ class DrivelineCodec:
         self._max_delta = int(e2e.get("max_delta_counter", 3))
         self._timeout_s = float(e2e.get("timeout_s", 0.1))
         cmds = _section(cfg, "commands", src)
-        self._enable_sig = cmds.get("enable_signal")
+        self._enable_sig = str(cmds["enable_signal"]) if cmds.get("enable_signal") else None
         self._cmd_specs = {variant: self._cmd_frames(cmds, variant) for variant in ("classic", "fd")
                            if cmds.get(variant)}
         if ("fd" if fd else "classic") not in self._cmd_specs:
@@ -182,10 +130,25 @@ class DrivelineCodec:
         #: (frame ID, E2E status) of the last rejected frame, for fault attribution
         self.last_rejected: tuple[int, E2EStatus] | None = None
         self._senders = {fid: E2ESender(fid) for fid in self._by_id}
+        self._fd_ids = frozenset(fid for fid in self._by_id if self._dbc_message(fid).is_fd)
         # signals no binding fills (spare slots, reserved bits) go out as raw 0
         self._defaults = {fid: {sg.name: _saturate(float(sg.offset), sg)
                                 for sg in self._dbc_message(fid).signals}
                           for fid in self._by_id}
+        # integer-arithmetic codecs where they reproduce cantools exactly, else cantools
+        self._layouts: dict[int, MessageLayout | None] = {
+            fid: build_layout(self._dbc_message(fid)) for fid in self._by_id}
+        names = [self._status_sig[k] for k in ("speed", "torque", "temperature", "state",
+                                                "faults")]
+        self._status_readers = {st.message.frame_id: _reader(st.message, self._layouts[
+            st.message.frame_id], names) for st in self._status_specs}
+        # command frames: (wheel indices, reader of their torques [+ the enable bit last])
+        self._cmd_readers = {
+            c.message.frame_id: (tuple(i for _, i in c.slots if i is not None), _reader(
+                c.message, self._layouts[c.message.frame_id],
+                [sg for sg, i in c.slots if i is not None] + ([self._enable_sig]
+                                                             if self._enable_sig else [])))
+            for specs in self._cmd_specs.values() for c in specs}
         self._receivers = {
             fid: E2EReceiver(fid, self._length(fid), max_delta_counter=self._max_delta,
                              timeout_s=self._timeout_s)
@@ -286,15 +249,15 @@ class DrivelineCodec:
         t = np.asarray(torque_nm, dtype=np.float64)
         if t.shape != (self.n_wheels,):
             raise CanError(f"torque command has shape {t.shape}, expected ({self.n_wheels},)")
-        if not np.all(np.isfinite(t)):
-            raise CanError(f"non-finite torque command {t.tolist()}")
+        tl: list[float] = t.tolist()  # Python floats: per-element numpy costs µs per frame
+        if not all(map(math.isfinite, tl)):
+            raise CanError(f"non-finite torque command {tl}")
+        en = 1 if enable else 0
         raws = []
-        for spec in self._tx_cmd_specs:
-            values: dict[str, float] = {self._crc_sig: 0, self._ctr_sig: 0}
+        for spec in self._cmd_specs["fd" if self.fd else "classic"]:
+            values = {sig: 0.0 if idx is None else tl[idx] for sig, idx in spec.slots}
             if self._enable_sig:
-                values[str(self._enable_sig)] = 1 if enable else 0
-            for sig, idx in spec.slots:
-                values[sig] = 0.0 if idx is None else float(t[idx])
+                values[self._enable_sig] = en
             raws.append((spec.message, self._encode_raw(spec.message, values)))
         # all frames encoded before any counter advances: a failed cycle leaves no gap
         return tuple(self._protect(m, raw) for m, raw in raws)
@@ -331,24 +294,29 @@ class DrivelineCodec:
 
     def encode_heartbeat(self, state: SuiteState, tx_errors: int = 0) -> can.Message:
         s = self._hb_sig
-        values = {self._crc_sig: 0, self._ctr_sig: 0, s["state"]: int(state),
+        values: dict[str, float] = {self._crc_sig: 0, self._ctr_sig: 0, s["state"]: int(state),
                   s["n_wheels"]: self.n_wheels, s["tx_errors"]: min(max(tx_errors, 0), 255)}
         return self._encode(self._hb_msg, values)
 
-    def _encode(self, m: Any, values: Mapping[str, float]) -> can.Message:
+    def _encode(self, m: Any, values: dict[str, float]) -> can.Message:
         return self._protect(m, self._encode_raw(m, values))
 
-    def _encode_raw(self, m: Any, values: Mapping[str, float]) -> bytes:
+    def _encode_raw(self, m: Any, values: dict[str, float]) -> bytes:
+        fid = m.frame_id
+        lay = self._layouts[fid]
         try:
-            return bytes(m.encode(self._defaults[m.frame_id] | dict(values), scaling=True,
+            if lay is not None and lay.can_encode:
+                return lay.encode(self._defaults[fid] | values)
+            return bytes(m.encode(self._defaults[fid] | dict(values), scaling=True,
                                   padding=False, strict=True))
-        except Exception as exc:  # cantools EncodeError / ValueError: out of range etc.
+        except Exception as exc:  # EncodeError (range), ValueError (NaN), OverflowError (inf)
             raise CanError(f"{m.name}: {exc}") from exc
 
     def _protect(self, m: Any, raw: bytes) -> can.Message:
-        data = self._senders[m.frame_id].protect(raw)
-        return can.Message(arbitration_id=m.frame_id, data=data, is_extended_id=False,
-                           is_fd=bool(m.is_fd), bitrate_switch=bool(m.is_fd))
+        fid = m.frame_id
+        fd = fid in self._fd_ids
+        return can.Message(arbitration_id=fid, data=self._senders[fid].protect(raw),
+                           is_extended_id=False, is_fd=fd, bitrate_switch=fd)
 
     # ------------------------------------------------------------------ decoding
     def decode(self, msg: can.Message, t_s: float) -> Decoded | None:
@@ -361,23 +329,22 @@ class DrivelineCodec:
             return None
         data = bytes(msg.data or b"")
         status = self._receivers[fid].check(data, t_s)
-        if not status.accepted:
+        if status not in ACCEPTED:
             self.last_rejected = (fid, status)
             return None
+        if isinstance(spec, _StatusSpec):  # the per-cycle path: 8 frames, no dict
+            sp, tq, temp, st, flt = self._status_readers[fid](data)
+            return drive_status(t_s, spec.wheel_index, float(sp), float(tq), float(temp),
+                                 STATE_BY_RAW.get(int(st), DriveState.FAULT),
+                                 FAULT_BY_RAW[int(flt) & 0xFF], status)
         if isinstance(spec, _CmdSpec):
-            v = spec.message.decode(data, decode_choices=False, scaling=True)
-            idx = tuple(i for _, i in spec.slots if i is not None)
-            tq = tuple(float(v[s]) for s, i in spec.slots if i is not None)
-            en = bool(v[self._enable_sig]) if self._enable_sig else True
-            return CommandFrame(t_s, spec.message.name, idx, tq, en, status)
-        if isinstance(spec, _StatusSpec):
-            v = spec.message.decode(data, decode_choices=False, scaling=True)
-            sig = self._status_sig
-            return DriveStatus(
-                t_s, spec.wheel_index, float(v[sig["speed"]]), float(v[sig["torque"]]),
-                float(v[sig["temperature"]]), _drive_state(int(v[sig["state"]])),
-                DriveFault(int(v[sig["faults"]]) & 0xFF), status)
-        v = spec.decode(data, decode_choices=False, scaling=True)
+            idx, read = self._cmd_readers[fid]
+            tq = read(data)
+            en = bool(tq.pop()) if self._enable_sig else True
+            return CommandFrame(t_s, spec.message.name, idx, tuple(map(float, tq)), en, status)
+        lay = self._layouts[fid]
+        v = (lay.decode(data) if lay is not None
+             else self._dbc_message(fid).decode(data, decode_choices=False, scaling=True))
         s = self._hb_sig
         st = int(v[s["state"]])
         return Heartbeat(t_s, SuiteState(st) if st in SuiteState._value2member_map_
@@ -412,5 +379,13 @@ def _saturate(v: float, signal: Any) -> float:
     return float(min(max(v, lo), hi))
 
 
-def _drive_state(v: int) -> DriveState:
-    return DriveState(v) if v in DriveState._value2member_map_ else DriveState.FAULT
+def _reader(m: Any, lay: MessageLayout | None, names: list[str]
+            ) -> Callable[[bytes], list[Any]]:
+    if lay is not None:
+        return lay.reader(names)
+
+    def read(data: bytes) -> list[Any]:
+        v = m.decode(data, decode_choices=False, scaling=True)
+        return [v[n] for n in names]
+
+    return read

@@ -47,19 +47,35 @@ def crc8_j1850(data: bytes | bytearray | memoryview, init: int = CRC8_INIT) -> i
     return crc ^ CRC8_XOR_OUT
 
 
+def data_id_seed(data_id: int) -> int:
+    """The CRC register after the data ID (2 bytes, LE): a constant per ID, computed once."""
+    t = _TABLE
+    return t[t[CRC8_INIT ^ (data_id & 0xFF)] ^ ((data_id >> 8) & 0xFF)]
+
+
+def _payload_crc(seed: int, payload: bytes | bytearray) -> int:
+    crc, t = seed, _TABLE
+    for b in payload[1:]:
+        crc = t[crc ^ b]
+    return crc ^ CRC8_XOR_OUT
+
+
 def frame_crc(data_id: int, payload: bytes | bytearray) -> int:
     """The CRC of a protected payload: over the data ID (2 bytes, LE) then ``payload[1:]``."""
-    head = bytes((data_id & 0xFF, (data_id >> 8) & 0xFF))
-    return crc8_j1850(head + bytes(payload[1:]))
+    return _payload_crc(data_id_seed(data_id), payload)
 
 
 def protect(data_id: int, payload: bytes | bytearray, counter: int) -> bytes:
     """Write ``counter`` (mod 16) into byte 1's low nibble and the CRC into byte 0."""
+    return _protect(data_id_seed(data_id), payload, counter)
+
+
+def _protect(seed: int, payload: bytes | bytearray, counter: int) -> bytes:
     if len(payload) < 2:
         raise ValueError("a protected payload has at least 2 bytes")
     buf = bytearray(payload)
     buf[1] = (buf[1] & 0xF0) | (counter % COUNTER_MODULO)
-    buf[0] = frame_crc(data_id, buf)
+    buf[0] = _payload_crc(seed, buf)
     return bytes(buf)
 
 
@@ -82,7 +98,11 @@ class E2EStatus(enum.StrEnum):
 
     @property
     def accepted(self) -> bool:
-        return self in (E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL)
+        return self in ACCEPTED
+
+
+#: the accepted statuses (``status in ACCEPTED`` is the cheap form of ``status.accepted``)
+ACCEPTED = frozenset((E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL))
 
 
 @dataclass
@@ -106,10 +126,11 @@ class E2ESender:
 
     def __init__(self, data_id: int) -> None:
         self.data_id = data_id
+        self._seed = data_id_seed(data_id)
         self._counter = 0
 
     def protect(self, payload: bytes | bytearray) -> bytes:
-        out = protect(self.data_id, payload, self._counter)
+        out = _protect(self._seed, payload, self._counter)
         self._counter = (self._counter + 1) % COUNTER_MODULO
         return out
 
@@ -126,6 +147,7 @@ class E2EReceiver:
         if not 1 <= max_delta_counter < COUNTER_MODULO:
             raise ValueError("max_delta_counter must be in 1..15")
         self.data_id = data_id
+        self._seed = data_id_seed(data_id)
         self.length = length
         self.max_delta_counter = max_delta_counter
         self.timeout_s = timeout_s
@@ -146,20 +168,23 @@ class E2EReceiver:
         return self._last_ok_t_s
 
     def check(self, payload: bytes | bytearray, t_s: float) -> E2EStatus:
-        status = self._check(bytes(payload), t_s)
-        self.counters.by_status[status] = self.counters.by_status.get(status, 0) + 1
+        status = self._check(payload, t_s)
+        by_status = self.counters.by_status
+        by_status[status] = by_status.get(status, 0) + 1
         return status
 
-    def _check(self, payload: bytes, t_s: float) -> E2EStatus:
+    def _check(self, payload: bytes | bytearray, t_s: float) -> E2EStatus:
         if len(payload) != self.length:
             return E2EStatus.BAD_LENGTH
-        if payload[0] != frame_crc(self.data_id, payload):
+        if payload[0] != _payload_crc(self._seed, payload):
             return E2EStatus.BAD_CRC
-        counter = read_counter(payload)
-        if self._last_counter is None or self.timed_out(t_s):
+        counter = payload[1] & 0x0F
+        last = self._last_counter
+        # timed_out(t_s), inlined: this runs for every received frame
+        if last is None or self._last_ok_t_s is None or t_s - self._last_ok_t_s > self.timeout_s:
             self._accept(counter, t_s)
             return E2EStatus.INITIAL
-        delta = (counter - self._last_counter) % COUNTER_MODULO
+        delta = (counter - last) % COUNTER_MODULO
         if delta == 0:
             return E2EStatus.REPEATED
         if delta > COUNTER_MODULO // 2:

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
@@ -21,9 +24,17 @@ from msg_adapters.can_codec import (
     DriveStatus,
     Heartbeat,
     SuiteState,
+    _reader,
     default_map_path,
 )
-from msg_adapters.can_map import can_map_from_dict
+from msg_adapters.can_frames import drive_status
+from msg_adapters.can_layout import (
+    LayoutDecodeError,
+    LayoutEncodeError,
+    MessageLayout,
+    build_layout,
+)
+from msg_adapters.can_map import can_map_from_dict, load_can_map
 from msg_adapters.e2e import E2EStatus
 from wheel_power_manager.errors import CanError, ConfigError
 
@@ -191,3 +202,154 @@ def test_config_errors(tmp_path: Path) -> None:
     del raw["codec"]["commands"]["fd"]  # type: ignore[index]
     with pytest.raises(ConfigError, match="fd"):
         DrivelineCodec(can_map_from_dict(raw), fd=True)
+
+
+# ---------------------------------------------------------------- fast layout vs cantools
+MAPS = ("wpm_driveline_map.yaml", "rav4_wheel_speeds_map.yaml", "rivian_axle_torque_map.yaml")
+
+
+@functools.cache
+def _messages() -> list[tuple[str, object, MessageLayout | None]]:
+    """Every message of every DBC the shipped maps use, with its fast layout (or None)."""
+    out: list[tuple[str, object, MessageLayout | None]] = []
+    for name in MAPS:
+        for m in load_can_map(MAP.parent / name).db.messages:
+            out.append((f"{name}:{m.name}", m, build_layout(m)))
+    return out
+
+
+def _outcome(fn: Callable[[], object]) -> object:
+    try:
+        return fn()
+    except Exception as exc:  # the error class is part of the contract
+        return type(exc).__mro__[1] if isinstance(exc, LayoutEncodeError | LayoutDecodeError) \
+            else type(exc)
+
+
+def _random_values(m: Any, rng: np.random.Generator) -> dict[str, float]:
+    vals: dict[str, float] = {}
+    for s in m.signals:
+        lo, hi = s.minimum, s.maximum
+        if lo is None or hi is None or lo > hi:
+            lo, hi = s.offset, s.offset + s.scale * ((1 << min(s.length, 52)) - 1)
+        if rng.random() < 0.3:  # an exact raw step, as commands usually are
+            v = float(s.conversion.raw_to_scaled(
+                s.conversion.numeric_scaled_to_raw(rng.uniform(lo, hi)), False))
+        else:
+            v = float(rng.uniform(lo, hi))
+        if rng.random() < 0.05:  # just out of range, on either side: must raise, never wrap
+            v = hi + abs(s.scale) if rng.random() < 0.5 else lo - abs(s.scale)
+        vals[s.name] = v
+    return vals
+
+
+def test_layout_covers_the_shipped_dbcs() -> None:
+    msgs = _messages()
+    covered = [n for n, _, lay in msgs if lay is not None]
+    assert all(lay is not None and lay.can_encode for n, _, lay in msgs
+               if n.startswith("wpm_driveline"))  # the per-cycle frames never use cantools
+    assert len(covered) >= 0.9 * len(msgs)
+
+
+def test_layout_encode_matches_cantools_strict_byte_for_byte() -> None:
+    rng = np.random.default_rng(11)
+    n_checked = 0
+    for name, m, lay in _messages():
+        if lay is None or not lay.can_encode:
+            continue
+        msg: Any = m
+        for _ in range(25):
+            vals = _random_values(msg, rng)
+            want = _outcome(lambda: bytes(msg.encode(vals, scaling=True, padding=False,
+                                                     strict=True)))
+            got = _outcome(lambda: lay.encode(vals))
+            assert got == want, (name, vals)
+            n_checked += 1
+        for bad in (math.nan, math.inf, -math.inf, 1e300) if msg.signals else ():
+            vals = _random_values(msg, rng)
+            vals[msg.signals[-1].name] = bad
+            want = _outcome(lambda: msg.encode(vals, scaling=True, padding=False, strict=True))
+            assert isinstance(want, type) and _outcome(lambda: lay.encode(vals)) is want, name
+        # a missing or an unknown signal is an EncodeError, as with cantools
+        vals = _random_values(msg, rng)
+        vals["NO_SUCH_SIGNAL"] = 0.0
+        assert isinstance(_outcome(lambda: lay.encode(vals)), type)
+    assert n_checked > 2000
+
+
+def test_layout_decode_matches_cantools() -> None:
+    rng = np.random.default_rng(12)
+    for name, m, lay in _messages():
+        if lay is None:
+            continue
+        msg: Any = m
+        for _ in range(25):
+            data = rng.integers(0, 256, msg.length, dtype=np.uint8).tobytes()
+            want = msg.decode(data, decode_choices=False, scaling=True)
+            got = lay.decode(data)
+            assert got == want and [type(v) for v in got.values()] == \
+                [type(want[k]) for k in got], name
+            names = [s.name for s in msg.signals][::-1]
+            assert lay.reader(names)(data) == [want[k] for k in names]
+        for bad in (b"", bytes(msg.length - 1), bytes(msg.length + 1)):
+            assert _outcome(lambda: msg.decode(bad, decode_choices=False, allow_excess=False)) is \
+                _outcome(lambda: lay.decode(bad)), name
+
+
+def _cantools_only(c: DrivelineCodec) -> DrivelineCodec:
+    """The same codec with the fast layouts switched off: the cantools reference path."""
+    names = [c._status_sig[k] for k in ("speed", "torque", "temperature", "state", "faults")]
+    c._layouts = dict.fromkeys(c._layouts)
+    c._status_readers = {fid: _reader(c._dbc_message(fid), None, names)
+                         for fid in c._status_readers}
+    en = [c._enable_sig] if c._enable_sig else []
+    c._cmd_readers = {fid: (idx, _reader(c._dbc_message(fid), None, [
+        sg for sg, i in c._by_id[fid].slots if i is not None] + en))  # type: ignore[union-attr]
+        for fid, (idx, _) in c._cmd_readers.items()}
+    return c
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_codec_frames_identical_with_and_without_layouts(fd: bool) -> None:
+    rng = np.random.default_rng(13)
+    fast, ref = (DrivelineCodec.from_yaml(MAP, fd=fd),
+                 _cantools_only(DrivelineCodec.from_yaml(MAP, fd=fd)))
+    rx_fast, rx_ref = DrivelineCodec.from_yaml(MAP), _cantools_only(DrivelineCodec.from_yaml(MAP))
+    for k in range(200):
+        t = rng.uniform(-16000.0, 16000.0, 8)
+        if k % 7 == 0:  # out of range or NaN: both raise CanError, no counter advances
+            t[k % 8] = rng.choice([16000.25, -16000.5, math.nan, 1e6])
+        cmd = [_outcome(functools.partial(c.encode_command, t)) for c in (fast, ref)]
+        if isinstance(cmd[0], type):
+            assert cmd[0] is cmd[1] is CanError
+            continue
+        w = k % 8
+        args = dict(speed_radps=float(rng.uniform(-400, 400)), torque_nm=float(t[w]),
+                    temperature_c=float(rng.uniform(-50, 250)), state=DriveState(k % 5),
+                    faults=DriveFault(k % 256))
+        frames = [(*cmd[i], c.encode_status(w, **args),  # type: ignore[misc, arg-type]
+                   c.encode_heartbeat(SuiteState(k % 5), k)) for i, c in enumerate((fast, ref))]
+        assert [bytes(m.data) for m in frames[0]] == [bytes(m.data) for m in frames[1]]
+        assert [m.is_fd for m in frames[0]] == [m.is_fd for m in frames[1]]
+        for m in frames[0]:
+            got, want = rx_fast.decode(m, 0.01 * k), rx_ref.decode(m, 0.01 * k)
+            assert got == want and got is not None
+            if isinstance(got, DriveStatus):
+                assert [type(v) for v in vars(got).values()] == \
+                    [type(v) for v in vars(want).values()]
+    # corrupted / short / stale frames: the same rejections and counters on both paths
+    m = fast.encode_command(np.zeros(8))[0]
+    bad = [can.Message(arbitration_id=m.arbitration_id, data=d, is_extended_id=False)
+           for d in (bytes([m.data[0] ^ 1]) + bytes(m.data[1:]), bytes(m.data[:5]))]
+    for b in (*bad, m, m):
+        assert rx_fast.decode(b, 3.0) == rx_ref.decode(b, 3.0)
+        assert rx_fast.last_rejected == rx_ref.last_rejected
+    assert rx_fast.rx_counters() == rx_ref.rx_counters()
+
+
+def test_fast_drive_status_is_the_dataclass() -> None:
+    args = (1.5, 3, -12.5, 250.0, 80.0, DriveState.ACTIVE, DriveFault.OVERTEMP, E2EStatus.OK)
+    fast, ref = drive_status(*args), DriveStatus(*args)
+    assert fast == ref and hash(fast) == hash(ref) and repr(fast) == repr(ref)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.torque_nm = 0.0  # type: ignore[misc]
