@@ -19,16 +19,71 @@ Rules every kernel follows (they are what makes the compiled form safe to swap i
 
 ``NUMBA_DISABLE_JIT=1`` runs every kernel as the plain Python it is written in (slow, but
 debuggable and visible to coverage).
+
+Where the compiled code is kept: numba checks a cached kernel only against the hash of the
+file that defines it.  A kernel that calls a kernel from another module keeps the callee's old
+machine code after that module changes (an upgrade, or an edit).  So the cache directory is
+keyed by a digest of every module of the package that defines kernels (and the numba
+version): any change to one of them starts a fresh cache.  It lives in the package's
+``__pycache__`` when that is writable, else in ``~/.cache/wheel_power_manager``; a
+``NUMBA_CACHE_DIR`` set by the user is used as the base instead.
 """
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar, cast
 
 import numba
 
 F = TypeVar("F", bound=Callable[..., object])
+
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent
+
+
+def source_digest(package_dir: Path = _PACKAGE_DIR) -> str:
+    """Digest of every module under ``package_dir`` that defines kernels (path and content)
+    and of numba's version: equal digests mean a cached kernel was compiled from the same
+    code, its callees in other modules included."""
+    h = hashlib.sha256(numba.__version__.encode())
+    for path in sorted(package_dir.rglob("*.py")):
+        text = path.read_bytes()
+        if b"@kernel(" in text:
+            h.update(str(path.relative_to(package_dir)).encode())
+            h.update(text)
+    return h.hexdigest()[:16]
+
+
+def _writable(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError:
+        return False
+    return True
+
+
+def _use_versioned_cache() -> None:
+    tag = f"wpm-{source_digest()}"
+    user = os.environ.get("NUMBA_CACHE_DIR", "")
+    if Path(user).name == tag:  # set by this function in a parent process
+        return
+    bases = [Path(user)] if user else [_PACKAGE_DIR / "__pycache__",
+                                       Path.home() / ".cache" / "wheel_power_manager"]
+    for base in bases:
+        if _writable(base / tag):
+            # numba re-reads its configuration from the environment when that changes, so
+            # the environment is set too (child processes then share the same directory)
+            os.environ["NUMBA_CACHE_DIR"] = str(base / tag)
+            setattr(numba.config, "CACHE_DIR", str(base / tag))  # noqa: B010 (untyped module attr)
+            return
+
+
+_use_versioned_cache()
 
 
 def kernel(signature: str) -> Callable[[F], F]:
