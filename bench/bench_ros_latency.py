@@ -131,18 +131,18 @@ def probe_main(rate_hz: float, duration_s: float, warmup_s: float) -> int:
 
 def run_rate(rate_hz: float, duration_s: float, warmup_s: float) -> dict[str, Any]:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.utilities import try_shutdown
 
     from wheel_power_manager.ros.composed import build_suite
+    from wheel_power_manager.ros.executor import ControlExecutor
 
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=DOMAIN_ID)
     suite = build_suite(context=ctx, parameter_overrides=[
         Parameter("control_rate_hz", value=float(rate_hz)),
         Parameter("stale_wheel_periods", value=max(5.0, rate_hz / 20.0))])
-    ex = SingleThreadedExecutor(context=ctx)
+    ex = ControlExecutor(context=ctx)  # what the executable spins
     for n in suite.nodes:
         ex.add_node(n)
     done = threading.Event()

@@ -24,12 +24,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import AccelStamped, WrenchStamped
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from wheel_power_manager.ros import topics
+from wheel_power_manager.ros.executor import ControlExecutor
 from wheel_power_manager.ros.qos import command_qos, demand_qos, diagnostics_qos, sensor_qos
 
 #: Fast DDS domain ids must stay below 233; 1..200 from the pid
@@ -187,7 +187,8 @@ class RosHarness:
         self.context = rclpy.Context()
         with _discovery_range("OFF" if isolated else None):
             rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # the executor the executables spin (runtime.spin_until_shutdown)
+        self.executor = ControlExecutor(context=self.context)
         self.nodes: list[Node] = []
         self._thread = threading.Thread(target=self._spin, name="ros-test-executor",
                                         daemon=True)

@@ -20,6 +20,7 @@ from wheel_power_manager.config import load_vehicle
 from wheel_power_manager.pipeline import CycleOutput
 from wheel_power_manager.ros import topics
 from wheel_power_manager.ros.composed import ComposedSuite, build_suite
+from wheel_power_manager.ros.control import watchdog_period_s
 from wheel_power_manager.ros.manager_node import build_pipeline
 from wheel_power_manager.ros.params import read_parameters, validate
 
@@ -32,7 +33,7 @@ SPEED_RADPS = 5.0 / 0.6  # 5 m/s on 0.6 m wheels
 RATE_HZ = 50.0
 #: stated in doc/ros.md: stale after 5 periods + the ramp (≤ 50 ms) + a watchdog period;
 #: the rest is slack for a loaded 2-core machine
-STALE_WHEEL_BOUND_S = 5 / RATE_HZ + 0.05 + 1 / RATE_HZ + 0.15
+STALE_WHEEL_BOUND_S = 5 / RATE_HZ + 0.05 + watchdog_period_s(RATE_HZ) + 0.15
 
 
 def feed(probe: Probe, duration_s: float, speed_radps: float,

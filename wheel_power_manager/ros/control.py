@@ -4,7 +4,12 @@ sink (the CAN side) → status, diagnostics, observers (the power monitor).
 
 Event-driven on wheel states, so the latency from input arrival to command is one pipeline
 step; the watchdog steps with no new data when wheel states stop, so the safety gate's
-staleness ramp runs on time even when nothing arrives.
+staleness ramp runs on time even when nothing arrives.  The watchdog is a slow timer
+(:func:`watchdog_period_s`: two control periods, at least 10 ms) and steps only when no
+cycle ran for a control period: while samples flow it costs a short callback at most 100
+times a second, not an executor wake-up per cycle (at 500 Hz a wake-up costs about as much
+CPU as the cycle).  It is not restarted per sample: ``rcl_timer_reset`` triggers the
+timer's guard condition, which wakes the executor once more for nothing.
 """
 
 from __future__ import annotations
@@ -25,6 +30,14 @@ from .outputs import CyclePublishers
 
 CommandSink = Callable[[TorqueCommand], None]
 CycleObserver = Callable[[CycleOutput], None]
+
+#: the watchdog timer's period: this many control periods, and at least WATCHDOG_MIN_S
+WATCHDOG_PERIODS = 2.0
+WATCHDOG_MIN_S = 0.01
+
+
+def watchdog_period_s(control_rate_hz: float) -> float:
+    return max(WATCHDOG_PERIODS / control_rate_hz, WATCHDOG_MIN_S)
 
 
 @dataclass
@@ -77,11 +90,12 @@ class ControlLoop:
         self._t_in = None
 
     def watchdog(self) -> None:
-        """Timer callback at the control rate: step without data when nothing came in."""
+        """Timer callback (:func:`watchdog_period_s`): step without data when no cycle ran
+        for a control period, so the gate sees the staleness and ramps."""
         if not self.active:
             return
         t_s = self.now_s()
-        if t_s - self._last_step_s < 0.9 * self.period_s:
+        if t_s - self._last_step_s < self.period_s:
             return
         # Before the first wheel state the pipeline runs on its prior and its gate holds zero
         # ("wheel states stale"): every command, even this one, comes from the pipeline.

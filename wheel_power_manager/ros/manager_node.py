@@ -24,7 +24,7 @@ from ..errors import WpmError
 from ..pipeline import CycleOutput, Pipeline, PipelineSettings
 from ..safety import GateSettings
 from . import topics
-from .control import CommandSink, ControlLoop, CycleObserver
+from .control import CommandSink, ControlLoop, CycleObserver, watchdog_period_s
 from .inputs import SensorInputs
 from .outputs import CyclePublishers
 from .params import (
@@ -117,7 +117,8 @@ class WheelPowerManagerNode(LifecycleNode):
         self.control.observers = self.observers
         if self._estop[0]:
             self.control.set_emergency_stop(True, self._estop[1])
-        self._timer = self.create_timer(1.0 / params.control_rate_hz, self.control.watchdog)
+        self._timer = self.create_timer(watchdog_period_s(params.control_rate_hz),
+                                        self.control.watchdog)
         self._configure_extra(params)
         self.get_logger().info(
             f"configured: {params.vehicle.name}, {params.vehicle.n_wheels} wheels, "

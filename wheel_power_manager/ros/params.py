@@ -46,8 +46,8 @@ PARAMETERS: dict[str, _Spec] = {
     "terrain.grade_percent": _Spec(0.0, "prior road grade, % (the estimator tracks it)"),
     "terrain.surfaces_file": _Spec("", "terrains.yaml to use; empty = the shipped one"),
     "strategy": _Spec("optimal", f"allocation strategy, one of {', '.join(STRATEGIES)}"),
-    "control_rate_hz": _Spec(100.0, "control rate, Hz: the watchdog period and the "
-                             "staleness unit"),
+    "control_rate_hz": _Spec(100.0, "control rate, Hz: the staleness unit (the watchdog "
+                             "runs every two periods, at least 10 ms)"),
     "stale_wheel_periods": _Spec(5.0, "wheel states older than this many periods are stale"),
     "stale_demand_s": _Spec(0.5, "a demand older than this is stale, s"),
     "status_rate_hz": _Spec(50.0, "rate of estimate/allocation/efficiency topics, Hz "

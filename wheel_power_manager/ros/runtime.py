@@ -4,13 +4,16 @@ autostart, and the spin/shutdown pattern (zero torque on the way down is each no
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.utilities import try_shutdown
+
+from .executor import ControlExecutor
 
 
 def clock_s(node: Node) -> Callable[[], float]:
@@ -55,11 +58,15 @@ def autostart(node: ManagedNode) -> bool:
 
 def spin_until_shutdown(nodes: Sequence[Node], start: Callable[[], bool] | None = None,
                         ) -> int:
-    """Spin ``nodes`` (created after ``rclpy.init``) on one executor until Ctrl-C or an
-    external shutdown, then destroy them — their ``destroy_node`` sends the last zero torque,
-    on CAN directly when the context is already gone — and shut rclpy down.  ``start`` runs
-    first (lifecycle autostart); it returning False ends the process with exit code 1."""
-    executor = SingleThreadedExecutor()
+    """Spin ``nodes`` (created after ``rclpy.init``) on one :class:`ControlExecutor` until
+    Ctrl-C or an external shutdown, then destroy them — their ``destroy_node`` sends the
+    last zero torque, on CAN directly when the context is already gone — and shut rclpy
+    down.  ``start`` runs first (lifecycle autostart); it returning False ends the process
+    with exit code 1.  ``WPM_EXECUTOR=rclpy`` in the environment spins rclpy's own
+    SingleThreadedExecutor instead (ControlExecutor leans on rclpy 7.1's executor internals;
+    this is the way out should an rclpy update change them)."""
+    executor: Executor = (SingleThreadedExecutor() if os.environ.get("WPM_EXECUTOR") == "rclpy"
+                          else ControlExecutor())
     for node in nodes:
         executor.add_node(node)
     rc = 0
