@@ -120,7 +120,9 @@ def probe_main(rate_hz: float, duration_s: float, warmup_s: float) -> int:
         s = np.asarray(sent)
         for t in r:
             k = int(np.searchsorted(s, t)) - 1
-            if k >= 0:
+            # a command after the next sample was due answers the watchdog (the ramp to zero
+            # once sending stops), not a sample: not a latency
+            if k >= 0 and t - s[k] <= 1.0 / rate_hz:
                 e2e.append(t - s[k])
     print(json.dumps({"sent": len(sent), "received": len(r), "e2e": _stats_ms(e2e)}))
     return 0

@@ -83,8 +83,11 @@ def test_split_nodes_over_dds_produce_commands(ros: RosHarness) -> None:
             if probe.rec.other[topics.TRIP]:
                 break
             feed(probe, 0.5)
+        assert probe.rec.other[topics.TRIP], "power_monitor published no trip"
+        # A monitor that came up late starts its trip mid-transient; a little more steady
+        # driving makes the trip's sign that of the drive (see the closing note of 13 Dec).
+        feed(probe, 0.5)
         trips = probe.rec.other[topics.TRIP]
-        assert trips, "power_monitor published no trip"
         trip = labelled_vector_from_msg(trips[-1][1])
         assert trip["distance_m"] > 0.5 and trip["engine_energy_wh"] > 0.0, trip
         # Estimator gone → no estimates → the allocator's watchdog ramps to zero.
