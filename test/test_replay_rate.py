@@ -49,6 +49,9 @@ def test_rate_playback_drives_a_running_suite_on_sim_time(ros: RosHarness,
     node.create_subscription(Clock, "/clock", on_clock, 100)
     node.create_subscription(JointState, topics.WHEEL_STATES, on_wheels, sensor_qos())
     ros.add(node)
+    # the player waits 3 s before its first message: the suite's publishers exist before it
+    # has finished configuring and activating on a loaded machine, and every command comes
+    # from a wheel sample (no watchdog cycles while samples flow)
     suite = start(BringupSpec(mode="composed", overrides=("use_sim_time:=true",)),
                   env=ros_env())
     try:
@@ -58,7 +61,7 @@ def test_rate_playback_drives_a_running_suite_on_sim_time(ros: RosHarness,
         rate = 2.0
         proc = subprocess.run(
             [sys.executable, "-m", "wheel_power_manager.cli", "replay", str(DB3), "--rate",
-             str(rate), "--start", "1", "--duration", "1.5", "--delay", "1.0", "--out",
+             str(rate), "--start", "1", "--duration", "1.5", "--delay", "3.0", "--out",
              str(out)],
             cwd=REPO, env=ros_env(), capture_output=True, text=True, timeout=120)
         assert proc.returncode == 0, proc.stderr
