@@ -165,6 +165,40 @@ def test_what_if_strategy_is_recorded_and_compared(tmp_path: Path) -> None:
     assert a.strategy == "optimal" and b.strategy == "equal_torque"
 
 
+def test_open_loop_strategies_share_one_estimator() -> None:
+    """Open loop, the recorded frames are all an estimator sees: the first pipeline's
+    estimate is given to the others, and it is the one each would have made itself."""
+    from wheel_power_manager.config import load_surfaces, terrain_from_dict
+    from wheel_power_manager.pipeline import PipelineSettings
+    from wheel_power_manager.replay.engine import CycleRecord, ReplayEngine, ReplaySettings
+    from wheel_power_manager.replay.events import WheelSample
+
+    terrain = terrain_from_dict({"surface": "concrete"}, load_surfaces(), VEHICLE.n_wheels)
+    records: list[CycleRecord] = []
+    engines = {}
+    for strategy in ("optimal", "equal_torque"):
+        settings = ReplaySettings(strategy=strategy, baselines=("equal_torque",),
+                                  pipeline=PipelineSettings(closed_loop=False))
+        eng = ReplayEngine(VEHICLE, terrain, settings, on_cycle=records.append)
+        omega = 10.0 / np.asarray(VEHICLE.rolling_radius_m)
+        for k in range(60):
+            eng.push(WheelSample(t_s=0.01 * k, speed_radps=omega * (1.0 + 0.002 * k),
+                                 torque_nm=np.full(VEHICLE.n_wheels, np.nan)))
+        eng.finish()
+        engines[strategy] = eng
+    first, other = engines["optimal"].pipelines.values()
+    assert first.estimator._t_last is not None and other.estimator._t_last is None
+    a, b = records[:len(records) // 2], records[len(records) // 2:]
+    assert len(a) == len(b) > 50
+    for ra, rb in zip(a, b, strict=True):
+        # each run's estimating pipeline is the other run's comparison pipeline
+        assert ra.outputs["equal_torque"].estimate is ra.outputs["optimal"].estimate
+        for name in ("optimal", "equal_torque"):
+            np.testing.assert_array_equal(ra.outputs[name].command.torque_nm,
+                                          rb.outputs[name].command.torque_nm)
+            assert ra.outputs[name].estimate.speed_mps == rb.outputs[name].estimate.speed_mps
+
+
 def test_start_duration_topics_and_remap(tmp_path: Path) -> None:
     opts = dataclasses.replace(
         BASE, bags=(str(DB3),), start_s=2.0, duration_s=0.5, baselines=(),

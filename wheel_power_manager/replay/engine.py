@@ -26,7 +26,7 @@ import numpy as np
 
 from ..core.efficiency import PowerBalance
 from ..core.terrain import TerrainSpec
-from ..core.types import AllocationStatus, Demand, SensorFrame
+from ..core.types import AllocationStatus, Demand, Estimate, SensorFrame
 from ..core.vehicle import VehicleParams
 from ..errors import InputError, WpmError
 from ..pipeline import CycleOutput, Pipeline, PipelineSettings
@@ -129,6 +129,10 @@ class ReplayEngine:
         self.pipelines = {name: Pipeline(vehicle, terrain, replace(ps, strategy=name))
                           for name in self.settings.strategies}
         self.period_s = 1.0 / ps.control_rate_hz
+        # Open loop, an estimator sees only the recording (no applied torques): every
+        # strategy's estimator would make the same estimate from the same frames, so the
+        # first pipeline's estimate is given to the others (bit for bit what they would make).
+        self._share_estimate = not ps.closed_loop
         self.frames = FrameAssembler(vehicle.n_wheels)
         self.meters = {name: EnergyMeter(vehicle.energy) for name in self.pipelines}
         self.recorded_meter = EnergyMeter(vehicle.energy)
@@ -225,9 +229,18 @@ class ReplayEngine:
         frame = self.frames.take()
         demand = self._demand(t_s)
         outputs: dict[str, CycleOutput] = {}
+        estimate: Estimate | None = None
         for name, p in self.pipelines.items():
             try:
-                outputs[name] = p.step(t_s, frame, demand)
+                if estimate is None or frame is None:
+                    out = p.step(t_s, frame, demand)
+                    if frame is not None and self._share_estimate:
+                        estimate = out.estimate
+                else:
+                    # The same frame, no applied torques: the same estimate, made once.
+                    p.supply_estimate(frame.t_s, estimate, frame.wheel_speed_radps)
+                    out = p.step(t_s, None, demand)
+                outputs[name] = out
             except WpmError as exc:
                 n = self._errors.get(name, 0)
                 if n == 0:
@@ -241,9 +254,10 @@ class ReplayEngine:
         if self._cycles == 1:
             self._first_cycle_s = t_s
         self._last_cycle_s = t_s
-        # Each strategy is judged on its own estimate (the estimator sees the applied
-        # torques), so a strategy's totals do not depend on which one is recorded; the
-        # recorded torques are judged with the optimal pipeline's estimate.
+        # Each strategy is judged on its pipeline's estimate (closed loop its own estimator,
+        # which sees its applied torques; open loop the shared one), so a strategy's totals
+        # do not depend on which one is recorded; the recorded torques are judged with the
+        # optimal pipeline's estimate.
         for name, out in outputs.items():
             self.meters[name].add(dt, out.estimate.speed_mps, out.balance,
                                   out.allocation.status, out.command.safe_state,
