@@ -85,13 +85,13 @@ def _real_time_run(scenario: Any, duration: float, out: Path, storage: str
                    ) -> tuple[RunRecord, Path, dict[str, int]]:
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.utilities import try_shutdown
 
     from ..ros.composed import build_suite
     from ..ros.demo_plant import DemoPlant
     from ..ros.recorder import BagRecorder
+    from ..ros.runtime import make_executor
 
     context = Context()
     rclpy.init(context=context, args=[])
@@ -119,7 +119,7 @@ def _real_time_run(scenario: Any, duration: float, out: Path, storage: str
     clock = vehicle_node.get_clock()
     plant = DemoPlant(scenario, vehicle_node, channel, duration,
                       now_ns=lambda: clock.now().nanoseconds)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     for node in (*suite.nodes, recorder, vehicle_node):
         executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, name="wpm-demo-executor", daemon=True)

@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -30,6 +29,7 @@ from ..errors import BagError
 from ..ros import topics
 from ..ros.outputs import RateGate
 from ..ros.recorder import SUITE_TOPICS, BagRecorder
+from ..ros.runtime import make_executor
 from .bag_reader import BagReader, BagTopic
 from .bag_replay import ReplayOptions
 
@@ -76,7 +76,7 @@ class RatePlayer:
         self.skipped: list[str] = []
         for t in reader.topics.values():
             self._publisher(t)
-        self.executor = SingleThreadedExecutor()
+        self.executor = make_executor()
         self.executor.add_node(self.node)
         self.recorder: BagRecorder | None = None
         if out_bag is not None:
@@ -185,6 +185,8 @@ class RatePlayer:
                           (last_ns - start_ns) / 1e9, drain_from - wall0)
 
     def close(self) -> None:
+        # first: the executor holds its nodes' handles between wake-ups (ControlExecutor)
+        self.executor.shutdown(timeout_sec=1.0)
         if self.recorder is not None:
             self.recorder.close()
             self.recorder.destroy_node()  # type: ignore[no-untyped-call]

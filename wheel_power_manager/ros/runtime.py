@@ -8,6 +8,7 @@ import os
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
+from rclpy.context import Context
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
@@ -56,17 +57,24 @@ def autostart(node: ManagedNode) -> bool:
     return bool(node.trigger_activate() == TransitionCallbackReturn.SUCCESS)
 
 
+def make_executor(context: Context | None = None) -> Executor:
+    """The suite's executor: a :class:`ControlExecutor`, or rclpy's own
+    SingleThreadedExecutor when ``WPM_EXECUTOR=rclpy`` is in the environment (ControlExecutor
+    leans on rclpy 7.1's executor internals; this is the way out should an rclpy update
+    change them)."""
+    if os.environ.get("WPM_EXECUTOR") == "rclpy":
+        return SingleThreadedExecutor(context=context)
+    return ControlExecutor(context=context)
+
+
 def spin_until_shutdown(nodes: Sequence[Node], start: Callable[[], bool] | None = None,
                         ) -> int:
     """Spin ``nodes`` (created after ``rclpy.init``) on one :class:`ControlExecutor` until
     Ctrl-C or an external shutdown, then destroy them — their ``destroy_node`` sends the
     last zero torque, on CAN directly when the context is already gone — and shut rclpy
     down.  ``start`` runs first (lifecycle autostart); it returning False ends the process
-    with exit code 1.  ``WPM_EXECUTOR=rclpy`` in the environment spins rclpy's own
-    SingleThreadedExecutor instead (ControlExecutor leans on rclpy 7.1's executor internals;
-    this is the way out should an rclpy update change them)."""
-    executor: Executor = (SingleThreadedExecutor() if os.environ.get("WPM_EXECUTOR") == "rclpy"
-                          else ControlExecutor())
+    with exit code 1.  The executor is :func:`make_executor`'s."""
+    executor = make_executor()
     for node in nodes:
         executor.add_node(node)
     rc = 0
