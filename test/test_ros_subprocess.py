@@ -65,6 +65,7 @@ def test_composed_executable_drives_and_exits_cleanly_on_sigint(ros: RosHarness)
 def test_split_nodes_over_dds_produce_commands(ros: RosHarness) -> None:
     probe = ros.probe(VEHICLE.joint_names)
     probe.subscribe(Float64MultiArray, topics.TRIP, status_qos())
+    probe.subscribe(Float64MultiArray, topics.EFFICIENCY, status_qos())
     procs = start(BringupSpec(mode="split", overrides=RATE), env=ros_env())
     try:
         # the allocator publishes commands; the estimator must hear the wheels too
@@ -89,7 +90,14 @@ def test_split_nodes_over_dds_produce_commands(ros: RosHarness) -> None:
         feed(probe, 0.5)
         trips = probe.rec.other[topics.TRIP]
         trip = labelled_vector_from_msg(trips[-1][1])
-        assert trip["distance_m"] > 0.5 and trip["engine_energy_wh"] > 0.0, trip
+        # Once (13 Dec) the trip integrated net braking energy here, not reproduced since:
+        # should it happen again, say who published what.
+        engine = [labelled_vector_from_msg(m)["engine_w"]
+                  for _, m in probe.rec.other[topics.EFFICIENCY]]
+        assert trip["distance_m"] > 0.5 and trip["engine_energy_wh"] > 0.0, (
+            trip, f"{probe.node.count_publishers(topics.EFFICIENCY)} efficiency publishers",
+            f"engine_w min {min(engine, default=float('nan')):.0f} W over {len(engine)} msgs",
+            [(st.name, st.message) for st in probe.statuses("")[-10:]])
         # Estimator gone → no estimates → the allocator's watchdog ramps to zero.
         procs[0].send_signal(2)
         procs[0].wait(timeout=5.0)
