@@ -5,10 +5,11 @@ One :class:`~.estimator.WheelStateEstimator.step` calls, in order: :func:`screen
 filter's predict, jump test, yaw, turn geometry, the sensor gate, the wheel-rate update,
 forces, the tyre inversion, each wheel's speed equivalent and the inverse-variance fusion),
 the speed filter's update, :func:`calibrate` (only on ground-speed cycles that may learn the
-radii) and :func:`finish` (slip, peak μ, utilisation).  The Python between them only builds
-rows and warnings.  The per-object kernels of :mod:`.wheels`, :mod:`.friction`,
-:mod:`.gating` and :mod:`.loads` do the work; test_estim_fastpath checks the chain against the
-vectorised numpy equations it replaced.
+radii) and :func:`finish` (slip, peak μ, utilisation).  On an ordinary cycle
+:func:`.fused.fused_cycle` makes all these calls from compiled code; the Python path
+(``WheelStateEstimator._step_python``) makes them one by one.  The per-object kernels of
+:mod:`.wheels`, :mod:`.friction`, :mod:`.gating` and :mod:`.loads` do the work;
+test_estim_fastpath checks the chain against the vectorised numpy equations it replaced.
 
 Layout: ``wk`` holds this cycle's per-wheel quantities (rows ``W_*``, flags as 1/0), ``cst``
 the vehicle's per-wheel constants (``C_*``), ``par`` the settings the kernels read (``P_*``)
@@ -59,12 +60,14 @@ from .wheels import (
  W_TMP, W_TMP2, W_MASK) = range(25)
 N_WORK = 25
 C_INERTIA, C_RR, C_TLIM, C_DRIVEN, C_TRACK = range(5)
+N_CONST = 5
 (P_WR, P_WQ, P_WNOISE, P_GATE, P_MAXACC, P_MAXW, P_TNOISE, P_SREL, P_SREL_NT, P_SABS,
  P_FLOOR, P_RPSD, P_RPRIOR, P_RDEV, P_CALU, P_FPSD, P_FMIN, P_FMAX, P_MASS, P_DRAG,
  P_GNOISE) = range(21)
+N_PAR = 21
 (S_ABSURD, S_KNOWN, S_GATE, S_FUSE, S_Z, S_ZVAR, S_FSUM, S_RRSUM, S_FVSUM,
- S_UTILMAX, S_USED, S_YAW, S_VALID, S_TOTAL) = range(14)
-N_SCALARS = 14
+ S_UTILMAX, S_USED, S_YAW, S_VALID, S_TOTAL, S_AX, S_AY, S_GROUND) = range(17)
+N_SCALARS = 17
 #: S_FUSE: no wheel in the gate's candidates / fused row in S_Z, S_ZVAR / none in the gate
 FUSE_NONE, FUSE_OK, FUSE_REJECTED = 0, 1, 2
 

@@ -8,6 +8,14 @@ kernels of :mod:`.cycle`.  No wheel is a speed reference: each valid wheel gives
 ``V_x = ω r (1 − s_model)`` with a variance that grows with its slip and its distance to the
 friction limit, so lightly loaded wheels dominate and a spinning one fades out; a
 Mahalanobis gate rejects the rest.
+
+Cost: an ordinary cycle is one compiled call (:func:`.fused.fused_cycle`: the stages of
+:meth:`WheelStateEstimator._step_python` with the same operations in the same order, so
+bit-identical) plus a little Python around it; the CPython glue between a dozen kernel
+calls, the Python objects and the Estimate's ten array copies had cost ~55 µs of the
+~80 µs an 8-wheel cycle took.  The rare cycles (first frame, all wheels or the ground speed
+outside their gates, lift-off, non-finite filter) are finished by the Python path, and the
+warning strings are built only when the kernel's code says there are any.
 """
 
 from __future__ import annotations
@@ -19,13 +27,23 @@ import numpy as np
 
 from ..core.terrain import TerrainSpec
 from ..core.types import Estimate, SensorFrame
-from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
+from ..core.vehicle import GRAVITY_MPS2, BoolArray, FloatArray, VehicleParams
 from ..errors import InputError
 from . import cycle as cy
+from . import fused as fu
 from .fallback import finite_or_safe, prior_estimate
 from .friction import FrictionEstimator
-from .gating import WheelGate, per_wheel, scalar_inputs, torque_inputs
+from .fused import N_OUT, fused_cycle
+from .gating import (
+    IMU_REJECTED,
+    YAW_REJECTED,
+    WheelGate,
+    per_wheel,
+    scalar_inputs,
+    torque_inputs,
+)
 from .loads import LoadEstimator
+from .record import estimate as _estimate
 from .recovery import Recovery
 from .settings import EstimatorSettings
 from .speed import IDX_ACCEL, IDX_GRADE, IDX_SPEED, SpeedFilter
@@ -33,6 +51,13 @@ from .wheels import ContactGeometry, RadiusCalibration, WheelRateBank
 
 _H_SPEED = (1.0, 0.0, 0.0, 0.0, 0.0)
 _H_FORCE = (0.0, 1.0, 1.0, 0.0, 0.0)
+_NO_VALID = "no valid wheel speed: speed from IMU and ground speed only"
+_NONFINITE = "speed filter became non-finite: estimator reset"
+
+
+def _given(value: float) -> float | None:
+    """A scalar input the fused cycle kept (NaN: absent or rejected)."""
+    return None if math.isnan(value) else float(value)
 
 
 class WheelStateEstimator:
@@ -47,11 +72,21 @@ class WheelStateEstimator:
         self._terrain = terrain
         self._s = settings or EstimatorSettings()
         self._n = vehicle.n_wheels
-        self._geom = ContactGeometry(vehicle)
-        self._loads = LoadEstimator(vehicle, self._s)
-        self._par = cy.parameters(self._s, vehicle)
-        self._cst = cy.constants(vehicle, terrain.rolling_resistance)
+        # Every per-wheel matrix is a view of rows of this one (layout fu.B_*): the fused
+        # cycle takes them as one argument.
+        self._big = big = np.zeros((fu.N_BIG, self._n))
+        self._geom = ContactGeometry(vehicle, storage=big[fu.B_GEO:fu.N_BIG])
+        self._loads = LoadEstimator(vehicle, self._s, storage=big[fu.B_LOADS:fu.B_CST])
+        # ... and every small vector is a view of this one (layout fu.V_*).
+        self._vec = np.zeros(fu.N_VEC)
+        self._par = self._vec[fu.V_PAR:fu.V_GCFG]
+        self._par[:] = fu.parameters(self._s, vehicle, self._loads)
+        self._cst = big[fu.B_CST:fu.B_GEO]
+        self._cst[:] = cy.constants(vehicle, terrain.rolling_resistance)
         self._nan = np.full(self._n, np.nan)  # "not given" for a per-wheel input
+        self._empty = np.zeros(0)  # "not given" for the IMU vectors
+        #: False runs every cycle through the Python path (_step_python), for the tests
+        self._fused = True
         self.reset()
 
     # ------------------------------------------------------------------ public interface
@@ -86,19 +121,25 @@ class WheelStateEstimator:
     def reset(self) -> None:
         """Forget everything: the next frame initialises the filters again."""
         s = self._s
+        big = self._big
         self._speed = SpeedFilter(s, self._terrain.grade_rad)
-        self._bank = WheelRateBank(self._n, s.wheel_speed_noise_radps, s.wheel_jerk_psd)
-        self._radius = RadiusCalibration(self._v, s)
-        self._friction = FrictionEstimator(self._terrain, s)
-        self._gate = WheelGate(self._v.wheel_names, s)
+        self._bank = WheelRateBank(self._n, s.wheel_speed_noise_radps, s.wheel_jerk_psd,
+                                   storage=big[fu.B_BANK:fu.B_RAD])
+        self._radius = RadiusCalibration(self._v, s, storage=big[fu.B_RAD:fu.B_FRIC])
+        self._friction = FrictionEstimator(self._terrain, s, storage=big[fu.B_FRIC:fu.B_GATE])
+        self._gate = WheelGate(self._v.wheel_names, s, storage=big[fu.B_GATE:fu.B_LOADS])
         self._loads.update(0.0, 0.0, 0.0, GRAVITY_MPS2 * math.sin(self._terrain.grade_rad),
                            0.0, None)
-        self._rec = Recovery(self._s, self._speed)
+        vec = self._vec
+        self._rec = Recovery(self._s, self._speed, storage=vec[fu.V_ST:fu.N_VEC])
+        vec[fu.V_GCFG:fu.V_SC] = self._gate.cfg
         self._t_last: float | None = None
         self._last: Estimate | None = None
         self._yaw = 0.0
-        self._wk = np.zeros((cy.N_WORK, self._n))
-        self._sc = np.zeros(cy.N_SCALARS)
+        self._wk = big[fu.B_WK:fu.B_BANK]
+        self._wk[:] = 0.0
+        self._sc = vec[fu.V_SC:fu.V_ST]
+        self._sc[:] = 0.0
 
     def step(self, frame: SensorFrame, applied_torque_nm: FloatArray | None = None) -> Estimate:
         """Advance to ``frame.t_s`` and fuse the frame.  Out-of-order, repeated or non-finite
@@ -110,18 +151,118 @@ class WheelStateEstimator:
         t = float(frame.t_s)
         if not math.isfinite(t):
             return self._held(["frame rejected: non-finite t_s"])
-        if self._t_last is not None and t <= self._t_last:
-            return self._held([f"frame rejected: t_s {t:.6f} not after {self._t_last:.6f} "
+        t_last = self._t_last
+        if t_last is not None and t <= t_last:
+            return self._held([f"frame rejected: t_s {t:.6f} not after {t_last:.6f} "
                                "(out of order or repeated)"])
+        speed = self._speed
+        if t_last is None or not self._fused or not speed.bound():
+            return self._step_python(frame, omega, torque, applied, t)
+        # The ordinary cycle: one compiled call (.fused), the same operations as
+        # _step_python in the same order; it hands rare cycles back to the Python path.
+        acc = frame.accel_mps2
+        if acc is not None:
+            acc = np.asarray(acc, dtype=float)
+            if acc.ndim != 1:
+                acc = acc.reshape(-1)
+        gyr = frame.gyro_radps
+        if gyr is not None:
+            gyr = np.asarray(gyr, dtype=float)
+            if gyr.ndim != 1:
+                gyr = gyr.reshape(-1)
+        g = frame.ground_speed_mps
+        ground = math.nan if g is None else float(g)
+        defl = frame.suspension_deflection_m
+        if defl is not None:
+            defl = per_wheel(defl, n, "suspension_deflection_m", self._nan)
+            if not defl.flags.writeable:  # the kernels' signatures want writeable arrays
+                return self._step_python(frame, omega, torque, applied, t)
+        out = np.empty((N_OUT, n))
+        valid = np.empty(n, dtype=np.bool_)
+        try:
+            res = fused_cycle(
+                self._vec, self._big, speed.buf, omega, torque, applied,
+                self._empty if acc is None else acc,
+                self._empty if gyr is None else gyr,
+                self._loads._no_defl if defl is None else defl, out, valid, t, t_last,
+                self._yaw, ground, acc is not None, gyr is not None, g is not None)
+        except np.linalg.LinAlgError:
+            # Only the update's inverse raises (a non-finite covariance), after the
+            # per-wheel work: leave what the Python path has set by then.
+            self._t_last = t
+            self._yaw = float(self._sc[cy.S_YAW])
+            if self._sc[cy.S_GATE]:
+                self._gate.changes()
+            raise
+        code, m, v, p00, a, p11, yaw, grade = res
+        self._t_last = t
+        self._yaw = yaw
+        if code:
+            return self._rare(int(code), frame, omega, t, t - t_last, int(m), defl, res,
+                              out, valid)
+        speed.publish(int(m))
+        est = _estimate(t, v, p00, a, p11, yaw, grade, out, valid, ())
+        self._last = est
+        return est
+
+    # ------------------------------------------------------------------ the Python path
+    def _rare(self, code: int, frame: SensorFrame, omega: FloatArray, t: float, dt: float,
+              m: int, defl: FloatArray | None, res: tuple[float, ...], out: FloatArray,
+              valid: BoolArray) -> Estimate:
+        """The rest of a cycle :func:`.fused.fused_cycle` handed back, and its warnings."""
+        warnings: list[str] = []
+        sc = self._sc
+        if code & fu.WARN_ABSURD:
+            self._absurd_warnings(omega, warnings)
+        if code & fu.WARN_IMU:
+            warnings.append(IMU_REJECTED)
+        if code & fu.WARN_YAW:
+            warnings.append(YAW_REJECTED)
+        if code & fu.WARN_GROUND:
+            warnings.append(f"ground speed {frame.ground_speed_mps!r} rejected (absurd)")
+        if code & fu.WARN_DROPOUT:
+            warnings.append(f"dropout: {dt:.3f} s since the last frame")
+        if code & fu.WARN_GATE:
+            warnings += self._gate.changes()
+        ay = _given(sc[cy.S_AY])
+        if code & fu.STOP_FUSE:
+            return self._fuse(t, _given(sc[cy.S_AX]), ay, _given(sc[cy.S_GROUND]), defl,
+                              self._speed.speed_mps, warnings)
+        if code & fu.WARN_NO_VALID:
+            warnings.append(_NO_VALID)
+        if code & fu.STOP_NONFINITE:
+            warnings.append(_NONFINITE)
+            self.reset()
+            return self._held(warnings)
+        self._speed.publish(m)
+        if code & fu.STOP_LIFT:
+            return self._finish(t, ay, defl, warnings, have_force=True)
+        if code & fu.WARN_EXCLUDED:
+            warnings += self._gate.excluded_warnings()
+        v, p00, a, p11, yaw, grade = res[2:]
+        est = _estimate(t, v, p00, a, p11, yaw, grade, out, valid, tuple(warnings))
+        if code & fu.WARN_NONFINITE:
+            est = finite_or_safe(est, self._v)
+        self._last = est
+        return est
+
+    def _absurd_warnings(self, omega: FloatArray, warnings: list[str]) -> None:
+        fresh = self._wk[cy.W_FRESH] != 0.0
+        for i in np.flatnonzero(~fresh & ~np.isnan(omega)):
+            warnings.append(f"wheel {self._v.wheel_names[i]}: absurd sample "
+                            f"{omega[i]!r} rad/s rejected")
+
+    def _step_python(self, frame: SensorFrame, omega: FloatArray, torque: FloatArray,
+                     applied: FloatArray, t: float) -> Estimate:
+        """The cycle stage by stage (the first frame, and the reference the fused cycle is
+        tested against)."""
+        n = self._n
         warnings: list[str] = []
         s = self._s
         wk, sc = self._wk, self._sc
         cy.screen_inputs(self._par, self._cst, wk, omega, torque, applied, sc)
         if sc[cy.S_ABSURD]:
-            fresh = wk[cy.W_FRESH] != 0.0
-            for i in np.flatnonzero(~fresh & ~np.isnan(omega)):
-                warnings.append(f"wheel {self._v.wheel_names[i]}: absurd sample "
-                                f"{omega[i]!r} rad/s rejected")
+            self._absurd_warnings(omega, warnings)
         ax, ay, yaw_meas, ground = scalar_inputs(frame, s, warnings)
         defl = None
         if frame.suspension_deflection_m is not None:
@@ -153,7 +294,15 @@ class WheelStateEstimator:
         self._yaw = float(sc[cy.S_YAW])
         if sc[cy.S_GATE]:
             warnings += self._gate.changes()
+        return self._fuse(t, ax, ay, ground, defl, v_pred, warnings)
 
+    def _fuse(self, t: float, ax: float | None, ay: float | None, ground: float | None,
+              defl: FloatArray | None, v_pred: float, warnings: list[str]) -> Estimate:
+        """The speed filter's rows and update, the radius calibration and the finish."""
+        n = self._n
+        s = self._s
+        wk, sc = self._wk, self._sc
+        speed = self._speed
         if ax is not None:
             lp = self._loads
             speed.add_row((0.0, 1.0 + GRAVITY_MPS2 * lp.pitch_per_ax,
@@ -168,7 +317,7 @@ class WheelStateEstimator:
         if fused is not None:
             speed.add_row((1.0, 0.0, 0.0, 0.0, -v_pred), fused[0], fused[1])
         if sc[cy.S_VALID] == 0.0:
-            warnings.append("no valid wheel speed: speed from IMU and ground speed only")
+            warnings.append(_NO_VALID)
         calibrate = False
         if ground is not None and self._rec.gate_ground(ground, warnings):
             speed.add_row(_H_SPEED, ground, s.ground_speed_noise_mps ** 2)
@@ -179,7 +328,7 @@ class WheelStateEstimator:
                              and float(sc[cy.S_UTILMAX]) <= s.radius_cal_max_utilisation)
         if not speed.update(learn_scale=calibrate):
             # Cannot happen with finite inputs; if it does, start again rather than emit NaN.
-            warnings.append("speed filter became non-finite: estimator reset")
+            warnings.append(_NONFINITE)
             self.reset()
             return self._held(warnings)
         if calibrate and ground is not None:

@@ -24,7 +24,7 @@ from ..core.terrain import TerrainSpec
 from ..core.vehicle import BoolArray, FloatArray
 from .kmath import fclip, fmax, fmin
 from .settings import EstimatorSettings
-from .wheels import Mat
+from .wheels import Mat, rows
 
 _MAX_RATIO = 1.0 - 1e-6
 _NEWTON_STEPS = 3
@@ -32,6 +32,7 @@ _NEWTON_STEPS = 3
 # FrictionEstimator.m rows: state, then the per-wheel constants
 MU, MU_VAR, MU_LOW, WARM, WARM_LOW, EXCITED, TB, TC, TE, PRIOR, PRIOR_VAR, PEAK, EXCITE = \
     range(13)
+N_FRICTION = 13
 
 
 @kernel("void(float64[:,:], float64, float64, float64)")
@@ -136,10 +137,11 @@ def utilisation_kernel(m: Mat, force: Mat, load: Mat, pessimistic: bool, out: Ma
 class FrictionEstimator:
     """Per-wheel peak μ (scalar KF each) and the slip the tyre model expects."""
 
-    def __init__(self, terrain: TerrainSpec, settings: EstimatorSettings) -> None:
+    def __init__(self, terrain: TerrainSpec, settings: EstimatorSettings,
+                 storage: Mat | None = None) -> None:
         self._s = settings
         n = len(terrain.surfaces)
-        self.m = np.zeros((13, n))
+        self.m = rows(storage, N_FRICTION, n)
         self.m[TB] = terrain.tire_b
         self.m[TC] = terrain.tire_c
         self.m[TE] = terrain.tire_e

@@ -29,7 +29,7 @@ from ..core.types import SensorFrame
 from ..core.vehicle import BoolArray, FloatArray
 from ..errors import InputError
 from .settings import EstimatorSettings
-from .wheels import Mat
+from .wheels import Mat, rows
 
 
 def finite_in_range(value: float | None, limit: float) -> bool:
@@ -40,6 +40,7 @@ def finite_in_range(value: float | None, limit: float) -> bool:
 # WheelGate.m rows (flags as 0/1, times in s, NaN = not set)
 VALID, LAST_FRESH, REJECTS, SLOW_SINCE, FROZEN_VALUE, FROZEN_SPEED, AGREE_SINCE, EVER_SEEN, \
     WHY = range(9)
+N_GATE = 9
 #: WheelGate.m[WHY] after gate_judge(): why a wheel was excluded this cycle, or READMITTED
 WHY_NONE, WHY_STALE, WHY_REJECTS, WHY_SLOW, WHY_FROZEN, WHY_OTHER, WHY_READMITTED = range(7)
 WHY_TEXT = ("", "stale (no fresh sample)", "implausible samples (absurd or jumping)",
@@ -47,6 +48,7 @@ WHY_TEXT = ("", "stale (no fresh sample)", "implausible samples (absurd or jumpi
             "value frozen while the vehicle speed changed", "implausible")
 # GateConfig vector (settings the kernel reads)
 G_STALE, G_FAIL_COUNT, G_SLOW_FRAC, G_SLOW_S, G_FROZEN_DV, G_RECOVER_S = range(6)
+N_GATE_CFG = 6
 
 
 @kernel("int64(float64[:,:], float64[:], float64, float64[:], float64[:], float64[:], "
@@ -135,11 +137,12 @@ def gate_judge(g: Mat, cfg: Mat, t: float, raw: Mat, usable: Mat, jump: Mat, wsm
 class WheelGate:
     """Validity of every wheel-speed sensor (see module docstring)."""
 
-    def __init__(self, names: tuple[str, ...], settings: EstimatorSettings) -> None:
+    def __init__(self, names: tuple[str, ...], settings: EstimatorSettings,
+                 storage: Mat | None = None) -> None:
         self.names = names
         self._s = settings
         n = len(names)
-        self.m = np.zeros((9, n))
+        self.m = rows(storage, N_GATE, n)
         self.m[LAST_FRESH] = -np.inf
         self.m[[SLOW_SINCE, FROZEN_VALUE, FROZEN_SPEED, AGREE_SINCE]] = np.nan
         self.reason = [""] * n
@@ -180,6 +183,8 @@ class WheelGate:
 # --------------------------------------------------------------------------- frame inputs
 #: |yaw rate| above this is absurd for a ground vehicle, rad/s
 MAX_YAW_RATE_RADPS = 5.0
+IMU_REJECTED = "IMU acceleration rejected (non-finite, absurd or malformed)"
+YAW_REJECTED = "IMU yaw rate rejected (non-finite, absurd or malformed)"
 
 
 def per_wheel(arr: FloatArray | None, n: int, name: str,
@@ -221,13 +226,13 @@ def scalar_inputs(frame: SensorFrame, s: EstimatorSettings, warnings: list[str]
             if finite_in_range(float(acc[1]), s.max_accel_mps2):
                 ay = float(acc[1])
         else:
-            warnings.append("IMU acceleration rejected (non-finite, absurd or malformed)")
+            warnings.append(IMU_REJECTED)
     if frame.gyro_radps is not None:
         gyr = np.asarray(frame.gyro_radps, dtype=float).reshape(-1)
         if gyr.shape[0] == 3 and finite_in_range(float(gyr[2]), MAX_YAW_RATE_RADPS):
             yaw = float(gyr[2])
         else:
-            warnings.append("IMU yaw rate rejected (non-finite, absurd or malformed)")
+            warnings.append(YAW_REJECTED)
     if frame.ground_speed_mps is not None:
         if finite_in_range(float(frame.ground_speed_mps), s.max_ground_speed_mps):
             ground = float(frame.ground_speed_mps)

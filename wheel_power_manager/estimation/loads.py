@@ -21,12 +21,13 @@ from ..core.vehicle import GRAVITY_MPS2, FloatArray, VehicleParams
 from ..errors import InputError
 from .kmath import fmax
 from .settings import EstimatorSettings
-from .wheels import Mat
+from .wheels import Mat, rows
 
 _STEP = 0.1  # finite-difference step of the sensitivities (exact for a linear model)
 
 # LoadEstimator.m rows
 STATIC, D_AX, D_AY, D_GS, STIFF, LOADS, LOAD_VAR = range(7)
+N_LOADS = 7
 
 
 def clamp_sin(grade_term_mps2: float) -> tuple[float, float]:
@@ -70,10 +71,11 @@ def loads_finish(m: Mat, ax_var: float, gs_var: float, rel_std: float, defl_nois
 class LoadEstimator:
     """Per-wheel normal load R_z,i (N) with variance, and the body pitch (rad)."""
 
-    def __init__(self, vehicle: VehicleParams, settings: EstimatorSettings) -> None:
+    def __init__(self, vehicle: VehicleParams, settings: EstimatorSettings,
+                 storage: Mat | None = None) -> None:
         self._v = vehicle
         self._s = settings
-        self.m = np.zeros((7, vehicle.n_wheels))
+        self.m = rows(storage, N_LOADS, vehicle.n_wheels)
         static = normal_loads_n(vehicle)
         self.m[STATIC] = static
         self.m[D_AX] = (normal_loads_n(vehicle, accel_x_mps2=_STEP) - static) / _STEP

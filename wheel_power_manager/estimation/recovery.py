@@ -23,11 +23,14 @@ REACQUIRE_CYCLES = 5
 class Recovery:
     """Start-up and re-acquisition of the central speed filter (see module docstring)."""
 
-    def __init__(self, settings: EstimatorSettings, speed: SpeedFilter) -> None:
+    def __init__(self, settings: EstimatorSettings, speed: SpeedFilter,
+                 storage: Mat | None = None) -> None:
         self._s = settings
         self._speed = speed
-        self._all_rejected = 0
-        self._ground_rejects = 0
+        #: [cycles with every wheel outside the gate, ground speeds rejected in a row]
+        #: (an array: the fused cycle of .fused resets them on an ordinary cycle)
+        self.st = np.zeros(2) if storage is None else storage
+        self.st[:] = 0.0
 
     def initialise(self, t: float, omega: FloatArray, fresh: BoolArray, ground: float | None,
                    bank: WheelRateBank, gate: WheelGate, radius_m: FloatArray) -> None:
@@ -51,11 +54,12 @@ class Recovery:
         status = sc[cy.S_FUSE]
         if status == cy.FUSE_NONE:
             return None
+        st = self.st
         if status == cy.FUSE_OK:
-            self._all_rejected = 0
+            st[0] = 0.0
             return float(sc[cy.S_Z]), float(sc[cy.S_ZVAR])
-        self._all_rejected += 1
-        if self._all_rejected < REACQUIRE_CYCLES:
+        st[0] += 1.0
+        if st[0] < REACQUIRE_CYCLES:
             return None
         cand = wk[cy.W_GOOD] != 0.0
         v_eq = wk[cy.W_VEQ]
@@ -69,7 +73,7 @@ class Recovery:
         warnings.append(f"speed re-acquired from the wheels (prediction off by {off:+.2f}"
                         " m/s)")
         self._speed.inflate_speed(off * off)
-        self._all_rejected = 0
+        st[0] = 0.0
         w = 1.0 / v_var[ok]
         wsum = float(w.sum())
         return float((w * v_eq[ok]).sum()) / wsum, 1.0 / wsum
@@ -80,15 +84,16 @@ class Recovery:
         s = self._s
         nu = ground - self._speed.speed_mps
         var = self._speed.speed_var + s.ground_speed_noise_mps ** 2
+        st = self.st
         if nu * nu <= s.ground_gate_sigma ** 2 * var:
-            self._ground_rejects = 0
+            st[1] = 0.0
             return True
-        self._ground_rejects += 1
-        if self._ground_rejects >= s.ground_reject_limit:
+        st[1] += 1.0
+        if st[1] >= s.ground_reject_limit:
             warnings.append(f"ground speed disagrees by {nu:+.2f} m/s for "
-                            f"{self._ground_rejects} samples: trusted, speed re-acquired")
+                            f"{int(st[1])} samples: trusted, speed re-acquired")
             self._speed.inflate_speed(nu * nu)
-            self._ground_rejects = 0
+            st[1] = 0.0
             return True
         warnings.append(f"ground speed {ground:.2f} m/s rejected (innovation {nu:+.2f} m/s)")
         return False

@@ -19,6 +19,9 @@ kernels with the same equations (:func:`kf_predict`, :func:`kf_update`) on the o
 ``x`` and ``P``, leaving ``x_prior``, ``P_prior``, ``K``, ``y``, ``S``, ``SI``, ``z``,
 ``x_post`` and ``P_post`` as filterpy's own predict/update would (test_estim_filter checks
 both against filterpy to 1e-12).  filterpy's calls cost 20–60 µs of small numpy calls here.
+Those arrays (x and P too) are views of one buffer, :attr:`SpeedFilter.buf` (``y``, ``S``,
+``SI``, ``K``, ``z``: one set per row count, rewritten by each update), which the fused
+cycle of :mod:`.fused` takes as one argument.
 
 """
 
@@ -41,6 +44,16 @@ IDX_BIAS = 3
 IDX_SCALE = 4
 N_STATE = 5
 MAX_ROWS = 4  # IMU, force balance, wheels, ground speed
+# SpeedFilter.buf: everything the filter's kernels read and write, as views of one array
+# (the fused cycle of .fused takes it as one argument).  buf[m], m = 1..MAX_ROWS: what an
+# m-row update leaves (S, SI, K, y, z in the first m columns of rows KO_*); buf[KB_WORK]:
+# F, Q, H and R; buf[KB_P]: P, P_prior, P_post; buf[KB_X] rows 0-2: x, x_prior, x_post.
+KO_S, KO_SI, KO_K = 0, MAX_ROWS, 2 * MAX_ROWS
+KO_Y = KO_K + N_STATE
+KO_Z = KO_Y + 1
+KO_ROWS = KO_Z + 1
+KB_WORK, KB_P, KB_X = 0, MAX_ROWS + 1, MAX_ROWS + 2
+KW_F, KW_Q, KW_H, KW_R = 0, N_STATE, 2 * N_STATE, 2 * N_STATE + MAX_ROWS
 
 
 @kernel("void(float64[:,:], float64[:,:], float64[:,:])")
@@ -151,27 +164,50 @@ class SpeedFilter:
         self._s = settings
         self._grade_prior = grade_prior_rad
         self._kf = KalmanFilter(dim_x=N_STATE, dim_z=1)
-        self._f = np.eye(N_STATE)
-        self._q = np.zeros((N_STATE, N_STATE))
-        self._h = np.zeros((MAX_ROWS, N_STATE))
+        self.buf = b = np.zeros((MAX_ROWS + 3, KO_ROWS, N_STATE))
+        w = b[KB_WORK]
+        self._f = w[KW_F:KW_F + N_STATE]
+        self._f[:] = np.eye(N_STATE)
+        self._q = w[KW_Q:KW_Q + N_STATE]
+        self._h = w[KW_H:KW_H + MAX_ROWS]
+        self._r = w[KW_R, :MAX_ROWS]
         self._z = np.zeros(MAX_ROWS)
-        self._r = np.zeros(MAX_ROWS)
         self._rows = 0
-        # What filterpy's update leaves behind, one set per row count (arrays reused).
-        self._out = [(np.zeros(m), np.zeros((m, m)), np.zeros((m, m)),
-                      np.zeros((N_STATE, m))) for m in range(MAX_ROWS + 1)]
+        #: what filterpy's update leaves behind (y, S, SI, K, z), per row count, reused
+        self._out = [(b[m, KO_Y, :m], b[m, KO_S:KO_S + m, :m], b[m, KO_SI:KO_SI + m, :m],
+                      b[m, KO_K:KO_K + N_STATE, :m], b[m, KO_Z, :m])
+                     for m in range(MAX_ROWS + 1)]
+        #: filterpy's x, x_prior, x_post and P, P_prior, P_post, bound by initialise()
+        self._xs = (b[KB_X, 0], b[KB_X, 1], b[KB_X, 2])
+        self._ps = (b[KB_P, 0:N_STATE], b[KB_P, N_STATE:2 * N_STATE],
+                    b[KB_P, 2 * N_STATE:3 * N_STATE])
         self.initialised = False
 
     def initialise(self, speed_mps: float, speed_var: float) -> None:
         s = self._s
         kf = self._kf
-        kf.x = np.array([speed_mps, 0.0, GRAVITY_MPS2 * np.sin(self._grade_prior), 0.0, 0.0])
+        x, x_prior, x_post = self._xs
+        p, p_prior, p_post = self._ps
+        x[:] = [speed_mps, 0.0, GRAVITY_MPS2 * np.sin(self._grade_prior), 0.0, 0.0]
         gstd = GRAVITY_MPS2 * s.grade_prior_std_rad
-        kf.P = np.diag([speed_var, 1.0, gstd * gstd, s.bias_prior_std_mps2 ** 2,
+        p[:] = np.diag([speed_var, 1.0, gstd * gstd, s.bias_prior_std_mps2 ** 2,
                         s.radius_prior_rel_std ** 2])
-        kf.x_prior, kf.P_prior = kf.x.copy(), kf.P.copy()
-        kf.x_post, kf.P_post = kf.x.copy(), kf.P.copy()
+        x_prior[:] = x
+        x_post[:] = x
+        p_prior[:] = p
+        p_post[:] = p
+        kf.x, kf.x_prior, kf.x_post = x, x_prior, x_post
+        kf.P, kf.P_prior, kf.P_post = p, p_prior, p_post
         self.initialised = True
+
+    def bound(self) -> bool:
+        """Whether filterpy's x, P, x_prior, P_prior, x_post, P_post are still the views of
+        :attr:`buf` that :meth:`initialise` bound (what the fused cycle writes)."""
+        kf = self._kf
+        xs = self._xs
+        ps = self._ps
+        return (kf.x is xs[0] and kf.P is ps[0] and kf.x_prior is xs[1]
+                and kf.P_prior is ps[1] and kf.x_post is xs[2] and kf.P_post is ps[2])
 
     @property
     def kf(self) -> KalmanFilter:
@@ -234,15 +270,21 @@ class SpeedFilter:
         kf = self._kf
         if m == 0:
             return self.is_finite()
-        y, s, si, k = self._out[m]
-        z = self._z[:m].copy()
+        y, s, si, k, z = self._out[m]
+        z[:] = self._z[:m]
         ok = kf_update(kf.x, kf.P, self._h, z, self._r[:m], -1 if learn_scale else IDX_SCALE,
                        y, s, si, k, kf.x_post, kf.P_post)
-        kf.y, kf.S, kf.SI, kf.K, kf.z = y, s, si, k, z
+        self.publish(m)
+        return bool(ok)
+
+    def publish(self, m: int) -> None:
+        """Point filterpy's y, S, SI, K, z at the results of the ``m``-row update that was
+        just made (as filterpy's update leaves them)."""
+        kf = self._kf
+        kf.y, kf.S, kf.SI, kf.K, kf.z = self._out[m]
         kf._log_likelihood = None
         kf._likelihood = None
         kf._mahalanobis = None
-        return bool(ok)
 
     def take_scale(self) -> float:
         """Hand the estimated common radius error over to the radii and reset it to 0."""

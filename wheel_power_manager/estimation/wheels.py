@@ -10,6 +10,8 @@
 Why matrices: a kernel call costs ~0.2 µs per array argument, so each object keeps its
 per-wheel quantities as rows of one ``m`` array (the named attributes are views of those rows,
 written in place, never rebound) and the estimator's cycle kernels take whole objects' ``m``.
+The estimator passes ``storage``: rows of its one per-wheel matrix, so that its fused cycle
+takes all of them as one argument.
 """
 
 from __future__ import annotations
@@ -28,10 +30,24 @@ Mat = npt.NDArray[np.float64]
 
 # WheelRateBank.m rows
 OMEGA, OMEGA_DOT, P11, P12, P22, INIT = range(6)
+N_BANK = 6
 # RadiusCalibration.m rows
 FACTOR, RVAR, RADIUS, NOMINAL, UPDATES = range(5)
+N_RADIUS = 5
 # ContactGeometry.m rows
 GEO_Y, GEO_DX, GEO_STEERED = range(3)
+N_GEO = 3
+
+
+def rows(storage: Mat | None, k: int, n: int) -> Mat:
+    """An object's ``m``: zeros of shape (k, n), in ``storage`` (rows of a larger matrix the
+    estimator's fused cycle takes as one argument) when given."""
+    if storage is None:
+        return np.zeros((k, n))
+    if storage.shape != (k, n):
+        raise ValueError(f"storage of shape {storage.shape}, expected {(k, n)}")
+    storage[:] = 0.0
+    return storage
 
 
 @kernel("void(float64[:,:], float64, float64)")
@@ -81,11 +97,12 @@ def bank_reset(m: Mat, z: Mat, mask: Mat, r: float) -> None:
 class WheelRateBank:
     """One ``[ω, ω̇]`` Kalman filter per wheel (see module docstring)."""
 
-    def __init__(self, n_wheels: int, speed_noise_radps: float, jerk_psd: float) -> None:
+    def __init__(self, n_wheels: int, speed_noise_radps: float, jerk_psd: float,
+                 storage: Mat | None = None) -> None:
         self.n = n_wheels
         self.r = speed_noise_radps ** 2
         self.q = jerk_psd
-        self.m = np.zeros((6, n_wheels))
+        self.m = rows(storage, N_BANK, n_wheels)
         self.m[P11] = 1e6
         self.m[P22] = 1e4
         self.omega: FloatArray = self.m[OMEGA]
@@ -161,10 +178,11 @@ class RadiusCalibration:
     ground speed neither moves: the factors are held.
     """
 
-    def __init__(self, vehicle: VehicleParams, settings: EstimatorSettings) -> None:
+    def __init__(self, vehicle: VehicleParams, settings: EstimatorSettings,
+                 storage: Mat | None = None) -> None:
         self._s = settings
         n = vehicle.n_wheels
-        self.m = np.zeros((5, n))
+        self.m = rows(storage, N_RADIUS, n)
         self.m[NOMINAL] = np.asarray(vehicle.rolling_radius_m, dtype=float)
         self.m[FACTOR] = 1.0
         #: variance of each wheel's factor relative to the common scale
@@ -218,8 +236,8 @@ class ContactGeometry:
     steered wheels, pointed along their path, also see the ``ψ̇ (x − x_pivot)`` component.
     """
 
-    def __init__(self, vehicle: VehicleParams) -> None:
-        self.m = np.zeros((3, vehicle.n_wheels))
+    def __init__(self, vehicle: VehicleParams, storage: Mat | None = None) -> None:
+        self.m = rows(storage, N_GEO, vehicle.n_wheels)
         self.m[GEO_Y] = vehicle.wheel_y_m
         self.m[GEO_DX] = vehicle.wheel_x_m - pivot_x_m(vehicle)
         self.m[GEO_STEERED] = np.repeat([float(a.steered) for a in vehicle.axles], 2)
