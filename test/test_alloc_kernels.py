@@ -305,10 +305,11 @@ def test_result_kernel_equals_build_result() -> None:
                                 np.array([fb.lower_n, fb.upper_n]), np.inf, 0.0,
                                 settings.saturation_fraction, torque, sat)
             assert vals[0] == FINAL_OK
+            assert vals[12] == float(np.max(np.abs(prob.y_m)))
             assert np.array_equal(torque, want.torque_nm) and np.array_equal(sat, want.saturated)
             got = dict(zip(("total_force_n", "yaw_moment_nm", "input", "slip_loss_w", "source",
                             "slip_efficiency", "driveline_efficiency", "p_x", "p_mu"),
-                           vals[3:], strict=True))
+                           vals[3:12], strict=True))
             got["driveline_loss_w"] = got["source"] - got["input"]
             for key in ("total_force_n", "yaw_moment_nm", "slip_loss_w", "driveline_loss_w",
                         "slip_efficiency", "driveline_efficiency", "p_x", "p_mu"):

@@ -15,7 +15,7 @@ import numpy.typing as npt
 
 from .core.efficiency import MobilityIndices, PowerBalance
 from .core.jit import kernel
-from .core.types import Estimate
+from .core.types import Estimate, new_record
 from .core.vehicle import FloatArray, VehicleParams
 from .errors import InputError
 
@@ -57,12 +57,14 @@ class CycleMonitor:
             torque_nm, estimate.rolling_radius_m, estimate.slip, estimate.normal_load_n,
             estimate.friction_peak, max_torque_nm, self._wheel_consts,
             float(estimate.speed_mps), resistance, self._eta_src, self._fuel, self._g_e)
-        balance = PowerBalance(
-            wheel_input_w=p_in, slip_loss_w=p_slip, rolling_loss_w=p_roll, output_w=p_out,
-            driveline_loss_w=p_drl, transmission_loss_w=p_trans, engine_w=p_engine,
-            slip_efficiency=eta_slip, driveline_efficiency=eta_drl)
-        mobility = MobilityIndices(p_x=p_x, p_mu=p_mu, max_traction_n=drive,
-                                   grip_traction_n=grip, resistance_n=resistance)
+        # new_record: the records' own __init__ would cost more than the kernel.
+        balance = new_record(PowerBalance, {
+            "wheel_input_w": p_in, "slip_loss_w": p_slip, "rolling_loss_w": p_roll,
+            "output_w": p_out, "driveline_loss_w": p_drl, "transmission_loss_w": p_trans,
+            "engine_w": p_engine, "slip_efficiency": eta_slip, "driveline_efficiency": eta_drl})
+        mobility = new_record(MobilityIndices, {
+            "p_x": p_x, "p_mu": p_mu, "max_traction_n": drive, "grip_traction_n": grip,
+            "resistance_n": resistance})
         return balance, mobility, per_km
 
 

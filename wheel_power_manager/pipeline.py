@@ -12,7 +12,7 @@ on an estimate made elsewhere.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -30,9 +30,20 @@ from .core.types import (
     Estimate,
     SensorFrame,
     TorqueCommand,
+    new_record,
 )
 from .core.vehicle import FloatArray, VehicleParams
-from .diagnostics import ERROR, OK, STALE, WARN, Diagnostic
+from .diagnostics import (
+    ALLOCATION_LEVEL,
+    ERROR,
+    OK,
+    STALE,
+    WARN,
+    DeferredDiagnostic,
+    Diagnostic,
+    allocator_diagnostic,
+    build_diagnostics,
+)
 from .errors import InputError, WpmError
 from .estimation import EstimatorSettings, WheelStateEstimator
 from .estimation.fallback import prior_estimate
@@ -42,8 +53,8 @@ from .safety import GateSettings, SafetyGate
 # The usual cycle's diagnostics are the same every time: one immutable record each.
 _ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
 _GATE_OK = Diagnostic("safety_gate", OK, "torque enabled")
-_ALLOCATION_LEVEL = {AllocationStatus.OPTIMAL: OK, AllocationStatus.BASELINE: OK,
-                     AllocationStatus.SATURATED: WARN}
+_F64 = np.dtype(np.float64)
+_BOOL = np.dtype(np.bool_)
 
 
 @dataclass(frozen=True)
@@ -81,7 +92,25 @@ class CycleOutput:
     mobility: MobilityIndices
     #: g/km (fuel) or Wh/km (electric); NaN at standstill
     consumption_per_km: float
-    diagnostics: tuple[Diagnostic, ...]
+    #: the cycle's diagnostics as made (some not formatted yet): read :attr:`diagnostics`
+    #: or :attr:`diagnostic_levels`
+    diagnostic_parts: tuple[Diagnostic | DeferredDiagnostic, ...] = field(
+        default=(), repr=False, compare=False)
+
+    @property
+    def diagnostics(self) -> tuple[Diagnostic, ...]:
+        """The cycle's statuses, in the order they arose (built on first read, then kept)."""
+        built: tuple[Diagnostic, ...] | None = self.__dict__.get("_diagnostics")
+        if built is None:
+            built = build_diagnostics(self.diagnostic_parts)
+            object.__setattr__(self, "_diagnostics", built)  # a cache, not a field
+        return built
+
+    @property
+    def diagnostic_levels(self) -> tuple[tuple[str, int], ...]:
+        """(name, level) of each of :attr:`diagnostics`, in order, without formatting any
+        message: what a recorder watching for level changes needs every cycle."""
+        return tuple([(p.name, p.level) for p in self.diagnostic_parts])
 
 
 class Pipeline:
@@ -162,9 +191,14 @@ class Pipeline:
         # The compiled stages take float64 (and bool) arrays only: anything else that came
         # in (float32 from a recording, integers, lists) is converted once here.
         e = estimate
-        if not (all(isinstance(a, np.ndarray) and a.dtype == np.float64
-                    for a in (e.slip, e.normal_load_n, e.rolling_radius_m, e.friction_peak))
-                and isinstance(e.wheel_valid, np.ndarray) and e.wheel_valid.dtype == np.bool_):
+        # (Unrolled, against a dtype made once: the generator and np.float64's conversion to a
+        # dtype cost more than the rest of this method.)
+        if not (isinstance(e.slip, np.ndarray) and e.slip.dtype == _F64
+                and isinstance(e.normal_load_n, np.ndarray) and e.normal_load_n.dtype == _F64
+                and isinstance(e.rolling_radius_m, np.ndarray)
+                and e.rolling_radius_m.dtype == _F64
+                and isinstance(e.friction_peak, np.ndarray) and e.friction_peak.dtype == _F64
+                and isinstance(e.wheel_valid, np.ndarray) and e.wheel_valid.dtype == _BOOL):
             estimate = replace(
                 e, slip=np.asarray(e.slip, dtype=float),
                 normal_load_n=np.asarray(e.normal_load_n, dtype=float),
@@ -181,8 +215,9 @@ class Pipeline:
         return self.step(t_s, None, demand)
 
     # -- pieces of the cycle -------------------------------------------------------------------
-    def _take_inputs(self, t_s: float, demand: Demand | None) -> list[Diagnostic]:
-        diags: list[Diagnostic] = []
+    def _take_inputs(self, t_s: float, demand: Demand | None
+                     ) -> list[Diagnostic | DeferredDiagnostic]:
+        diags: list[Diagnostic | DeferredDiagnostic] = []
         if not math.isfinite(t_s):
             raise InputError(f"Pipeline.step: t_s is not finite ({t_s})")
         if self._last_t_s is not None and t_s < self._last_t_s:
@@ -193,7 +228,7 @@ class Pipeline:
             self._take_demand(t_s, demand, diags)
         return diags
 
-    def _cycle(self, t_s: float, diags: list[Diagnostic]) -> CycleOutput:
+    def _cycle(self, t_s: float, diags: list[Diagnostic | DeferredDiagnostic]) -> CycleOutput:
         """Everything after the estimator: inverse dynamics, allocation, gate, monitor."""
         estimate = self._estimate
         if estimate is None:
@@ -219,12 +254,14 @@ class Pipeline:
         else:
             diags.append(_GATE_OK)
         balance, mobility, consumption = self._monitor.evaluate(
-            estimate, command.torque_nm, traction.resistance_n, self.gate.max_torque_nm)
-        return CycleOutput(t_s=t_s, estimate=estimate, traction=traction, allocation=allocation,
-                           command=command, balance=balance, mobility=mobility,
-                           consumption_per_km=consumption, diagnostics=tuple(diags))
+            estimate, command.torque_nm, traction.resistance_n, self.gate.max_torque_view)
+        return new_record(CycleOutput, {
+            "t_s": t_s, "estimate": estimate, "traction": traction, "allocation": allocation,
+            "command": command, "balance": balance, "mobility": mobility,
+            "consumption_per_km": consumption, "diagnostic_parts": tuple(diags)})
 
-    def _take_demand(self, t_s: float, demand: Demand, diags: list[Diagnostic]) -> None:
+    def _take_demand(self, t_s: float, demand: Demand,
+                     diags: list[Diagnostic | DeferredDiagnostic]) -> None:
         force, yaw = demand.force_n, demand.yaw_moment_nm
         if not (math.isfinite(demand.accel_x_mps2) and math.isfinite(demand.yaw_accel_radps2)
                 and (force is None or math.isfinite(force))
@@ -267,31 +304,36 @@ class Pipeline:
                                              yaw_accel_radps2=yaw_acc)
         if d is not None and d.force_n is not None:
             yaw = d.yaw_moment_nm if d.yaw_moment_nm is not None else 0.0
-            traction = TractionDemand(total_force_n=d.force_n, inertia_force_n=d.force_n
-                                      - traction.resistance_n, grade_force_n=traction.grade_force_n,
-                                      rolling_resistance_n=traction.rolling_resistance_n,
-                                      air_drag_n=traction.air_drag_n, yaw_moment_nm=yaw)
+            traction = new_record(TractionDemand, {
+                "total_force_n": d.force_n, "inertia_force_n": d.force_n - traction.resistance_n,
+                "grade_force_n": traction.grade_force_n,
+                "rolling_resistance_n": traction.rolling_resistance_n,
+                "air_drag_n": traction.air_drag_n, "yaw_moment_nm": yaw})
         return traction
 
     def _allocate(self, estimate: Estimate, traction: TractionDemand,
-                  diags: list[Diagnostic]) -> AllocationResult:
+                  diags: list[Diagnostic | DeferredDiagnostic]) -> AllocationResult:
         d = self._demand
         yaw = None
         if d is not None and (d.yaw_moment_nm is not None or d.yaw_accel_radps2 != 0.0):
             yaw = float(traction.yaw_moment_nm)
         base = self._problem_base
-        problem = AllocationProblem(
-            speed_mps=float(estimate.speed_mps), required_force_n=float(traction.total_force_n),
-            normal_load_n=np.array(estimate.normal_load_n, dtype=float),
-            friction=np.array(estimate.friction_peak, dtype=float),
-            tire_b=base.tire_b, tire_c=base.tire_c, tire_e=base.tire_e,
-            rolling_radius_m=np.array(estimate.rolling_radius_m, dtype=float),
-            efficiency_positive=base.efficiency_positive,
-            efficiency_negative=base.efficiency_negative, max_torque_nm=base.max_torque_nm,
-            min_torque_nm=base.min_torque_nm, max_power_w=base.max_power_w, y_m=base.y_m,
-            yaw_moment_nm=yaw, previous_torque_nm=self.gate.last_torque_nm,
-            max_torque_step_nm=self.gate.max_step_up_nm(self.period_s),
-            wheel_speed_radps=self._wheel_speed)
+        # The estimate's arrays go in as they are (the allocator copies what it stages and
+        # writes into none of them; a non-float64 array is converted when staged), and the
+        # record is made with new_record: AllocationProblem's __init__ alone costs 6.5 µs.
+        problem = new_record(AllocationProblem, {
+            "speed_mps": float(estimate.speed_mps),
+            "required_force_n": float(traction.total_force_n),
+            "normal_load_n": estimate.normal_load_n, "friction": estimate.friction_peak,
+            "tire_b": base.tire_b, "tire_c": base.tire_c, "tire_e": base.tire_e,
+            "rolling_radius_m": estimate.rolling_radius_m,
+            "efficiency_positive": base.efficiency_positive,
+            "efficiency_negative": base.efficiency_negative,
+            "max_torque_nm": base.max_torque_nm, "min_torque_nm": base.min_torque_nm,
+            "max_power_w": base.max_power_w, "y_m": base.y_m, "yaw_moment_nm": yaw,
+            "previous_torque_nm": self.gate.last_torque_nm,
+            "max_torque_step_nm": self.gate.max_step_up_nm(self.period_s),
+            "wheel_speed_radps": self._wheel_speed})
         try:
             result = self.allocator.allocate(problem)
         except WpmError as exc:
@@ -306,27 +348,14 @@ class Pipeline:
                 saturated=np.zeros(n, dtype=bool), slip_loss_w=0.0, driveline_loss_w=0.0,
                 slip_efficiency=1.0, driveline_efficiency=1.0, solve_time_us=0.0,
                 iterations=0, p_x=float("nan"), p_mu=float("nan"), message=str(exc))
-        msg = f"{result.status.value}: unallocated {result.unallocated_force_n:.0f} N"
-        if result.message:
-            msg += f" ({result.message})"
-        saturated = self._saturated_names(result.saturated)
-        diags.append(Diagnostic("allocator", _ALLOCATION_LEVEL.get(result.status, ERROR), msg, (
-            ("solve_time_us", f"{result.solve_time_us:.1f}"),
-            ("iterations", str(result.iterations)),
-            ("saturated_wheels", saturated))))
+        # Formatted only when read (CycleOutput.diagnostics): the result is frozen, and the
+        # saturation pattern is taken now (its array could be written into later).
+        key = np.asarray(result.saturated, dtype=bool).tobytes()
+        # (A module function and plain data: the output stays picklable.)
+        diags.append(DeferredDiagnostic(
+            "allocator", ALLOCATION_LEVEL.get(result.status, ERROR), allocator_diagnostic,
+            (result, key, self.vehicle.wheel_names, self._saturated_text)))
         return result
-
-
-    def _saturated_names(self, saturated: npt.NDArray[np.bool_]) -> str:
-        # Few patterns recur cycle after cycle: the text is made once per pattern.
-        key = np.asarray(saturated, dtype=bool).tobytes()
-        text = self._saturated_text.get(key)
-        if text is None:
-            names = self.vehicle.wheel_names
-            text = ",".join(names[i] for i in np.flatnonzero(saturated))
-            if len(self._saturated_text) < 1024:  # bounded, whatever the allocator reports
-                self._saturated_text[key] = text
-        return text
 
 
 _IN = "Array(float64, 1, 'A', readonly=True)"

@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .core.jit import kernel
-from .core.types import TorqueCommand
+from .core.types import TorqueCommand, new_record
 from .core.vehicle import FloatArray, VehicleParams
 from .errors import InputError
 
@@ -74,6 +74,7 @@ class SafetyGate:
             raise InputError("torque limits must be finite")
         if np.any(lo > 0.0) or np.any(hi < 0.0):
             raise InputError("torque limits must satisfy min <= 0 <= max")
+        hi.setflags(write=False)  # handed out by max_torque_view
         self._min = lo
         self._max = hi
         # Full scale for the rate limits: the larger of the two directions per wheel.
@@ -104,6 +105,12 @@ class SafetyGate:
     @property
     def max_torque_nm(self) -> FloatArray:
         return self._max.copy()
+
+    @property
+    def max_torque_view(self) -> FloatArray:
+        """The upper torque limits themselves, read-only (no copy: the control cycle's monitor
+        reads them every cycle; :meth:`set_limits` replaces the array, never edits it)."""
+        return self._max
 
     def max_step_up_nm(self, dt_s: float) -> FloatArray:
         """How much a torque may grow in magnitude in ``dt_s`` (the allocator's rate limit)."""
@@ -172,8 +179,8 @@ class SafetyGate:
         if safe_state or wrong_shape:
             reasons = self._reasons(torque_nm, target, wrong_shape, n_bad, wheel_fresh,
                                     demand_fresh)
-        return TorqueCommand(t_s=float(t_s), torque_nm=self._last.copy(), safe_state=safe_state,
-                             reasons=reasons)
+        return new_record(TorqueCommand, {"t_s": float(t_s), "torque_nm": self._last.copy(),
+                                           "safe_state": safe_state, "reasons": reasons})
 
     def _reasons(self, torque_nm: FloatArray, target: FloatArray, wrong_shape: bool,
                  n_bad: int, wheel_fresh: bool, demand_fresh: bool) -> tuple[str, ...]:

@@ -15,10 +15,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
+from ..core.types import AllocationProblem, AllocationResult, AllocationStatus, new_record
 from ..errors import InputError
 from .baseline_kernels import EQUAL_TORQUE, LOAD_PROPORTIONAL, LOCKED, baseline_cycle
-from .cycle_kernels import N_BPART, N_INPUT, STAGE_BAD_NUMBER, STAGE_BAD_SHAPE
+from .cycle_kernels import N_BPART, N_INPUT, STAGE_BAD_NUMBER, STAGE_BAD_SHAPE, STAGE_OK
+from .fused_kernels import staged_baseline_cycle
 from .problem import check_structure, describe_bad_numbers
 from .result import fallback_result
 from .result_kernels import result_quantities
@@ -26,6 +27,7 @@ from .settings import AllocatorSettings
 from .staging import stage
 
 _NO_SPEEDS = np.zeros(0)
+_EMPTY = np.zeros(0)
 
 
 class _Baseline:
@@ -47,6 +49,43 @@ class _Baseline:
         """Baselines keep no state."""
 
     def allocate(self, problem: AllocationProblem) -> AllocationResult:
+        # The whole cycle in one kernel call when the problem stages cleanly; anything else
+        # (bad numbers, lengths or types, a split that is not finite) takes the step-by-step
+        # path, which stages it again and decides as it always did.
+        p = problem
+        prev = p.previous_torque_nm
+        step = p.max_torque_step_nm
+        has_rate = prev is not None and step is not None
+        if prev is None or step is None:
+            prev = step = _EMPTY
+        w = p.wheel_speed_radps
+        mz = p.yaw_moment_nm
+        n = self._n
+        s = self._s
+        force = np.empty(n)
+        slip = np.empty(n)
+        torque = np.empty(n)
+        saturated = np.empty(n, dtype=bool)
+        try:
+            speed = float(p.speed_mps)
+            demand = float(p.required_force_n)
+            (code, total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
+             p_mu) = staged_baseline_cycle(
+                speed, demand, 0.0 if mz is None else float(mz), mz is not None,
+                p.normal_load_n, p.friction, p.tire_b, p.tire_c, p.tire_e, p.rolling_radius_m,
+                p.efficiency_positive, p.efficiency_negative, p.max_torque_nm,
+                p.min_torque_nm, p.max_power_w, p.y_m, has_rate, prev, step, self._inp,
+                self._kind, s.peak_margin, s.saturation_fraction, w is not None,
+                _NO_SPEEDS if w is None else w,
+                self._bparts, self._bnd, force, slip, torque, saturated)
+        except (TypeError, ValueError):  # the dispatch refused the types: nothing ran
+            return self._allocate_stepwise(problem)
+        if code != STAGE_OK:
+            return self._allocate_stepwise(problem)
+        return self._result(problem, demand, force, slip, torque, saturated, total, yaw, p_in,
+                            slip_loss, source, eta_slip, eta_drl, p_x, p_mu)
+
+    def _allocate_stepwise(self, problem: AllocationProblem) -> AllocationResult:
         code = stage(problem, self._inp)
         if code == STAGE_BAD_SHAPE:
             n = check_structure(problem)  # raises for a malformed problem
@@ -78,19 +117,31 @@ class _Baseline:
         (total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
          p_mu) = result_quantities(self._inp, speed, demand, force, slip, self._bnd,
                                    s.saturation_fraction, torque, saturated)
+        return self._result(problem, demand, force, slip, torque, saturated, total, yaw, p_in,
+                            slip_loss, source, eta_slip, eta_drl, p_x, p_mu)
+
+    def _result(self, problem: AllocationProblem, demand: float, force: np.ndarray,
+                slip: np.ndarray, torque: np.ndarray, saturated: np.ndarray, total: float,
+                yaw: float, p_in: float, slip_loss: float, source: float, eta_slip: float,
+                eta_drl: float, p_x: float, p_mu: float) -> AllocationResult:
+        s = self._s
         short = demand - total
         tol = s.force_residual_abs_n + 1e-4 * abs(demand)
         short_of_demand = abs(short) > tol
         mz = problem.yaw_moment_nm
-        return AllocationResult(
-            status=AllocationStatus.SATURATED if short_of_demand else AllocationStatus.BASELINE,
-            torque_nm=torque, force_n=force, slip=slip, total_force_n=total,
-            yaw_moment_nm=yaw, unallocated_force_n=short,
-            unallocated_yaw_moment_nm=0.0 if mz is None else mz - yaw, saturated=saturated,
-            slip_loss_w=slip_loss, driveline_loss_w=source - p_in, slip_efficiency=eta_slip,
-            driveline_efficiency=eta_drl, solve_time_us=0.0, iterations=0, p_x=p_x, p_mu=p_mu,
-            message=(f"{self.name}: cannot deliver {short:.1f} N of the demand"
-                     if short_of_demand else ""))
+        # new_record: AllocationResult's own __init__ costs 6.5 µs here.
+        return new_record(AllocationResult, {
+            "status": (AllocationStatus.SATURATED if short_of_demand
+                       else AllocationStatus.BASELINE),
+            "torque_nm": torque, "force_n": force, "slip": slip, "total_force_n": total,
+            "yaw_moment_nm": yaw, "unallocated_force_n": short,
+            "unallocated_yaw_moment_nm": 0.0 if mz is None else mz - yaw,
+            "saturated": saturated, "slip_loss_w": slip_loss,
+            "driveline_loss_w": source - p_in, "slip_efficiency": eta_slip,
+            "driveline_efficiency": eta_drl, "solve_time_us": 0.0, "iterations": 0,
+            "p_x": p_x, "p_mu": p_mu,
+            "message": (f"{self.name}: cannot deliver {short:.1f} N of the demand"
+                        if short_of_demand else "")})
 
 
 class EqualTorqueAllocator(_Baseline):

@@ -36,6 +36,10 @@ class OsqpWorkspace:
         inner = getattr(self._prob, "_solver", None)
         needed = ("update_data_vec", "update_data_mat", "solve", "solution", "info")
         self._fast = inner if use_fast_path and all(hasattr(inner, a) for a in needed) else None
+        # The compiled solver hands out the same info and solution objects every time (views
+        # of its own structs, refreshed by each solve): fetched once.
+        self._info: Any = self._fast.info if self._fast is not None else None
+        self._solution: Any = self._fast.solution if self._fast is not None else None
         self._status_names: dict[int, str] = {
             int(s.value): s.name.removeprefix("OSQP_").lower().replace("_", " ")
             for s in osqp.SolverStatus}
@@ -64,6 +68,18 @@ class OsqpWorkspace:
         if Px is not None or Ax is not None:
             self._fast.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
 
+    def update_qp(self, q: FloatArray, lower: FloatArray, upper: FloatArray,
+                  Px: FloatArray) -> None:
+        """:meth:`update` of q, the bounds and P's values, the form the SQP loop uses every
+        QP: positional arguments (the compiled solver parses keywords slowly, 1.6 µs of a
+        4.4 µs update)."""
+        fast = self._fast
+        if fast is None:
+            self.update(q=q, lower=lower, upper=upper, Px=Px)
+            return
+        fast.update_data_vec(q, lower, upper)
+        fast.update_data_mat(Px, None, None, None)
+
     def warm_start(self, x: FloatArray, y: FloatArray) -> None:
         """Start the next solve from the primal-dual point (x, y)."""
         if self._fast is None:
@@ -81,8 +97,8 @@ class OsqpWorkspace:
             self._x = None if x is None else np.asarray(x, dtype=float)
         else:
             self._fast.solve()
-            info = self._fast.info
-            self._x = self._fast.solution.x  # a fresh array on every access
+            info = self._info
+            self._x = self._solution.x  # a fresh array on every access
         return int(info.status_val), int(info.iter), float(info.solve_time + info.update_time)
 
     @property

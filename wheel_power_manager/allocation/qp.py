@@ -22,9 +22,11 @@ from .cycle_kernels import (
     SPEED_EPS_MPS,
     STAGE_BAD_NUMBER,
     STAGE_BAD_SHAPE,
+    STAGE_OK,
     clip_to_sum,
     repair_sum,
 )
+from .fused_kernels import staged_setup_cycle
 from .model_kernels import M_NEG_CURV, M_POS_CURV, M_SLIP, N_CONST, N_MODEL, evaluate_model
 from .osqp_workspace import OsqpWorkspace
 from .problem import check_structure, describe_bad_numbers, power_safe_forces
@@ -35,6 +37,7 @@ from .settings import AllocatorSettings
 from .sqp_kernels import after_qp, prepare_qp, relinearise, setup_cycle
 from .staging import stage
 
+_EMPTY = np.zeros(0)
 _ACCEPTED = {1, 2, 7, 8}  # solved, solved inaccurate, max iter, time limit: residuals decide
 _UNFINISHED = {7, 8}
 
@@ -93,6 +96,21 @@ class OptimalAllocator:
 
     # ------------------------------------------------------------------ public entry
     def allocate(self, problem: AllocationProblem) -> AllocationResult:
+        # First the fused path (staging and the cycle's setup in one kernel call); a problem
+        # that does not stage cleanly (bad numbers, lengths or types) takes the step-by-step
+        # path below, which stages it again and decides as it always did.
+        setup = self._stage_and_set_up(problem)
+        if setup is None:
+            return self._allocate_stepwise(problem)
+        try:
+            result = self._solve(problem, setup)
+        except (FloatingPointError, ValueError, ArithmeticError) as exc:
+            result = fallback_result(problem, self._s, f"numerical error: {exc}")
+        if result.status is AllocationStatus.FALLBACK:
+            self._warm = False
+        return result
+
+    def _allocate_stepwise(self, problem: AllocationProblem) -> AllocationResult:
         code = stage(problem, self._inp)
         if code == STAGE_BAD_SHAPE:
             n = check_structure(problem)  # raises for a malformed problem
@@ -101,15 +119,51 @@ class OptimalAllocator:
             self._warm = False
             return fallback_result(problem, self._s, "invalid input")
         try:
-            result = self._solve(problem)
+            result = self._solve(problem, None)
         except (FloatingPointError, ValueError, ArithmeticError) as exc:
             result = fallback_result(problem, self._s, f"numerical error: {exc}")
         if result.status is AllocationStatus.FALLBACK:
             self._warm = False
         return result
 
+    def _stage_and_set_up(self, problem: AllocationProblem
+                          ) -> tuple[float, float, float, float] | None:
+        """Stage ``problem`` and set the cycle up in one kernel call: setup_cycle's values,
+        or None when the problem does not stage cleanly (wheel speeds of another length,
+        arrays that are not float64 1-D, a bad number), and then nothing but ``self._inp``
+        was written."""
+        p = problem
+        w = p.wheel_speed_radps  # only its length is checked (staging.stage)
+        if w is not None and getattr(w, "shape", None) != (self._n,):
+            return None
+        prev = p.previous_torque_nm
+        step = p.max_torque_step_nm
+        has_rate = prev is not None and step is not None
+        if prev is None or step is None:
+            prev = step = _EMPTY
+        mz = p.yaw_moment_nm
+        try:
+            speed = float(p.speed_mps)
+            code, f_ref, y_ref, ok0, y_changed = staged_setup_cycle(
+                speed, float(p.required_force_n), 0.0 if mz is None else float(mz),
+                mz is not None, p.normal_load_n, p.friction, p.tire_b, p.tire_c, p.tire_e,
+                p.rolling_radius_m, p.efficiency_positive, p.efficiency_negative,
+                p.max_torque_nm, p.min_torque_nm, p.max_power_w, p.y_m, has_rate,
+                prev, step, self._inp,
+                self._s.peak_margin, speed > SPEED_EPS_MPS, self._warm, self._last_f,
+                self._last_m, self._con, self._bparts, self._f[0], self._m[0], self._bnd[0],
+                self._y_cached)
+        except (TypeError, ValueError):  # the dispatch refused the types: nothing ran
+            return None
+        if code != STAGE_OK:
+            return None
+        return f_ref, y_ref, ok0, y_changed
+
     # ------------------------------------------------------------------ the SQP loop
-    def _solve(self, problem: AllocationProblem) -> AllocationResult:
+    def _solve(self, problem: AllocationProblem,
+               setup: tuple[float, float, float, float] | None) -> AllocationResult:
+        """The SQP cycle on ``problem``, staged into ``self._inp``; ``setup``: setup_cycle's
+        values when _stage_and_set_up ran it already."""
         s = self._s
         speed = problem.speed_mps
         demand = problem.required_force_n
@@ -124,9 +178,11 @@ class OptimalAllocator:
         m0, m_other = self._m
         bnd, bnd_other = self._bnd
         px = self._px
-        f_ref, y_ref, ok0, y_changed = setup_cycle(
-            self._inp, s.peak_margin, has_rate, speed, has_power, demand, self._warm,
-            self._last_f, self._last_m, con, bparts, f0, m0, bnd, self._y_cached)
+        if setup is None:
+            setup = setup_cycle(
+                self._inp, s.peak_margin, has_rate, speed, has_power, demand, self._warm,
+                self._last_f, self._last_m, con, bparts, f0, m0, bnd, self._y_cached)
+        f_ref, y_ref, ok0, y_changed = setup
         self._warm = False
         if y_changed > 0.0:
             self._update_yaw_row(y_ref)
@@ -161,7 +217,7 @@ class OptimalAllocator:
             if use_osqp:
                 # A new P costs OSQP a KKT refactorisation; without its data scaling (off,
                 # see the settings above) that is ~4 µs for 8 wheels, against 20 µs with it.
-                solver.update(q=q, lower=lower, upper=upper, Px=px)
+                solver.update_qp(q, lower, upper, px)
                 if started > 0.0:
                     solver.warm_start(x0, y0)
                 status, n_iter, t_s = solver.solve()

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
+from ..core.types import AllocationProblem, AllocationResult, AllocationStatus, new_record
 from .result_kernels import FINAL_NOT_FINITE, FINAL_OK, FINAL_SUM, finish_cycle
 from .settings import AllocatorSettings
 
@@ -26,9 +26,9 @@ def finish(problem: AllocationProblem, inp: np.ndarray, force: np.ndarray, slip:
     s = settings
     demand = problem.required_force_n
     (code, err, _, total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
-     p_mu) = finish_cycle(inp, problem.speed_mps, demand, force_out, slip_out, bnd,
-                          s.force_residual_abs_n, s.force_residual_rel,
-                          s.saturation_fraction, torque, saturated)
+     p_mu, max_abs_y) = finish_cycle(inp, problem.speed_mps, demand, force_out, slip_out,
+                                     bnd, s.force_residual_abs_n, s.force_residual_rel,
+                                     s.saturation_fraction, torque, saturated)
     if code != FINAL_OK:
         if code == FINAL_NOT_FINITE:
             return "non-finite force after the solve"
@@ -45,17 +45,19 @@ def finish(problem: AllocationProblem, inp: np.ndarray, force: np.ndarray, slip:
     # is much cheaper: only a miss beyond 1 % of the demand's scale (|M_z| + |F_xΣ| at the
     # largest lever arm) says the wheels cannot give it.
     yaw_miss = 0.0 if mz is None else mz - yaw
-    lever = max(float(np.max(np.abs(problem.y_m))) if n else 0.0, 1.0)
+    lever = max(max_abs_y, 1.0)  # the staged y (the problem's, checked finite)
     if abs(yaw_miss) > 0.01 * (abs(yaw_miss + yaw) + abs(demand) * lever) + tol * lever:
         msg = ((msg + "; ") if msg else "") + (
             f"mobility mode: yaw moment {mz:.1f} N·m beyond capacity by {yaw_miss:.1f}")
         mobility = True
     msg = (msg + f"{note}; {iterations} QP(s), {osqp_iterations} OSQP iterations").lstrip("; ")
-    return AllocationResult(
-        status=AllocationStatus.SATURATED if mobility else AllocationStatus.OPTIMAL,
-        torque_nm=torque, force_n=force_out, slip=slip_out, total_force_n=total,
-        yaw_moment_nm=yaw, unallocated_force_n=unalloc,
-        unallocated_yaw_moment_nm=yaw_miss, saturated=saturated,
-        slip_loss_w=slip_loss, driveline_loss_w=source - p_in, slip_efficiency=eta_slip,
-        driveline_efficiency=eta_drl, solve_time_us=solve_time_us, iterations=iterations,
-        p_x=p_x, p_mu=p_mu, message=msg)
+    # new_record: AllocationResult's own __init__ costs 6.5 µs here.
+    return new_record(AllocationResult, {
+        "status": AllocationStatus.SATURATED if mobility else AllocationStatus.OPTIMAL,
+        "torque_nm": torque, "force_n": force_out, "slip": slip_out, "total_force_n": total,
+        "yaw_moment_nm": yaw, "unallocated_force_n": unalloc,
+        "unallocated_yaw_moment_nm": yaw_miss, "saturated": saturated,
+        "slip_loss_w": slip_loss, "driveline_loss_w": source - p_in,
+        "slip_efficiency": eta_slip, "driveline_efficiency": eta_drl,
+        "solve_time_us": solve_time_us, "iterations": iterations, "p_x": p_x, "p_mu": p_mu,
+        "message": msg})

@@ -160,17 +160,22 @@ def result_quantities(inp: F64, speed: float, demand: float, force: F64, slip: F
             _index_k(demand, drive), _index_k(demand, grip))
 
 
-@kernel("UniTuple(float64, 12)(float64[:, :], float64, float64, float64[:], float64[:], "
+@kernel("UniTuple(float64, 13)(float64[:, :], float64, float64, float64[:], float64[:], "
         "float64[:, :], float64, float64, float64, float64[:], boolean[:])")
 def finish_cycle(inp: F64, speed: float, demand: float, force: F64, slip: F64, bnd: F64,
                  abs_tol: float, rel_tol: float, saturation_fraction: float, torque: F64,
                  saturated: B8) -> tuple[float, float, float, float, float, float, float,
-                                         float, float, float, float, float]:
+                                         float, float, float, float, float, float]:
     """:func:`final_check` against the target clip(demand, Σ lower, Σ upper), then
     :func:`result_quantities`: (code, |Σ F − target|, target, and its nine values; those
-    are meaningful only when code is FINAL_OK)."""
+    are meaningful only when code is FINAL_OK), then the largest |y| of the wheels (m; 0
+    without wheels: the yaw check's lever, max is exact so it equals numpy's)."""
     target = clip_to_sum(demand, bnd)
     code, err = final_check(force, bnd, target, abs_tol, rel_tol)
     q = result_quantities(inp, speed, demand, force, slip, bnd, saturation_fraction, torque,
                           saturated)
-    return (code, err, target, q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8])
+    lever = 0.0
+    for i in range(force.shape[0]):
+        y = abs(inp[I_Y, i])
+        lever = y if y > lever else lever
+    return (code, err, target, q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8], lever)

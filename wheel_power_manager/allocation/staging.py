@@ -23,11 +23,24 @@ def stage(problem: AllocationProblem, inp: FloatArray) -> int:
     """Copy ``problem`` into ``inp`` (cycle_kernels' ``I_*`` rows) and check it: STAGE_OK,
     STAGE_BAD_NUMBER (describe_bad_numbers names it) or STAGE_BAD_SHAPE (a length other than
     ``inp``'s wheel count).  Raises InputError for a malformed problem (not 1-D)."""
-    w = problem.wheel_speed_radps  # only the locked baseline reads it: its length is all
+    p = problem
+    w = p.wheel_speed_radps  # only the locked baseline reads it: its length is all
     if w is not None and getattr(w, "shape", None) != (inp.shape[1],):
         check_structure(problem)
         return STAGE_BAD_SHAPE
+    prev = p.previous_torque_nm
+    step = p.max_torque_step_nm
+    mz = p.yaw_moment_nm
     try:
+        # The usual case, float64 1-D arrays, in one call (written out: the cycle's cost is
+        # the call's arguments, so no tuples are built on the way).
+        if prev is not None and step is not None:
+            return int(stage_problem(
+                float(p.speed_mps), float(p.required_force_n),
+                0.0 if mz is None else float(mz), mz is not None, p.normal_load_n,
+                p.friction, p.tire_b, p.tire_c, p.tire_e, p.rolling_radius_m,
+                p.efficiency_positive, p.efficiency_negative, p.max_torque_nm,
+                p.min_torque_nm, p.max_power_w, p.y_m, True, prev, step, inp))
         return _stage(problem, inp, convert=False)
     except TypeError:
         # Not float64 1-D arrays (lists, integers, 2-D): the structure check raises for
@@ -38,7 +51,9 @@ def stage(problem: AllocationProblem, inp: FloatArray) -> int:
 
 
 def _f64(value: ArrayLike) -> FloatArray:
-    return np.ascontiguousarray(value, dtype=float)
+    # Always a copy: a read-only float64 array (a view of a message buffer) is refused by
+    # the kernel's signature just like a list, and would be handed back as it is.
+    return np.array(value, dtype=float, order="C")
 
 
 def _stage(p: AllocationProblem, inp: FloatArray, *, convert: bool) -> int:

@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike
 
 from ..errors import InputError
 from .jit import kernel
+from .types import new_record
 from .vehicle import GRAVITY_MPS2, VehicleParams
 
 
@@ -81,14 +82,11 @@ def traction_from_rolling_sum(vehicle: VehicleParams, speed_mps: float, accel_x_
     grade = vehicle.mass_kg * GRAVITY_MPS2 * math.sin(grade_rad)
     rolling = direction * rolling_sum_n
     drag = air_drag_n(vehicle, speed)
-    return TractionDemand(
-        total_force_n=inertia + grade + rolling + drag,
-        inertia_force_n=inertia,
-        grade_force_n=grade,
-        rolling_resistance_n=rolling,
-        air_drag_n=drag,
-        yaw_moment_nm=float(vehicle.yaw_inertia_kgm2 * yaw_accel_radps2),
-    )
+    # new_record: a control cycle makes one of these every cycle.
+    return new_record(TractionDemand, {
+        "total_force_n": inertia + grade + rolling + drag, "inertia_force_n": inertia,
+        "grade_force_n": grade, "rolling_resistance_n": rolling, "air_drag_n": drag,
+        "yaw_moment_nm": float(vehicle.yaw_inertia_kgm2 * yaw_accel_radps2)})
 
 
 _IN = "Array(float64, 1, 'A', readonly=True)"

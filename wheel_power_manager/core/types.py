@@ -9,10 +9,31 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 
 from .vehicle import BoolArray, FloatArray
+
+R = TypeVar("R")
+
+_new_object = object.__new__
+_set_attribute = object.__setattr__
+
+
+def new_record(cls: type[R], fields: dict[str, Any]) -> R:
+    """An instance of the frozen dataclass ``cls`` whose attributes are ``fields`` (every
+    field, in declaration order, nothing else), made without the generated ``__init__``.
+
+    The control cycle makes a dozen records every cycle; a frozen dataclass's ``__init__``
+    sets each field through ``object.__setattr__`` (6.5 µs for AllocationResult's 18 fields
+    here, against 2 µs this way).  Only for classes without ``__post_init__`` or defaults
+    computed in ``__init__``: the record is then the same as the one ``cls(**fields)`` makes
+    (test_pipeline_records.py checks each class the cycle builds this way).
+    """
+    obj = _new_object(cls)
+    _set_attribute(obj, "__dict__", fields)
+    return obj
 
 
 @dataclass(frozen=True)

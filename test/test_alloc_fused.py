@@ -1,0 +1,158 @@
+"""The allocators' fused first kernel call (fused_kernels.py) gives what the step-by-step
+path (staging, then the cycle's kernels) gives, bit for bit, and declines every problem
+that does not stage cleanly without touching the allocator's state."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+import pytest
+
+from wheel_power_manager.allocation import make_allocator
+from wheel_power_manager.allocation.baselines import _Baseline
+from wheel_power_manager.allocation.qp import OptimalAllocator
+from wheel_power_manager.core.types import AllocationProblem, AllocationResult
+from wheel_power_manager.errors import InputError
+
+N = 6
+FIELDS = ("normal_load_n", "friction", "tire_b", "tire_c", "tire_e", "rolling_radius_m",
+          "efficiency_positive", "efficiency_negative", "max_torque_nm", "min_torque_nm",
+          "max_power_w", "y_m", "previous_torque_nm", "max_torque_step_nm")
+
+
+def _problem(rng: np.random.Generator, rate: bool = True, yaw: bool = False
+             ) -> AllocationProblem:
+    load = rng.uniform(3e3, 4e4, N)
+    tmax = rng.uniform(2e3, 2e4, N)
+    return AllocationProblem(
+        speed_mps=float(rng.uniform(0.0, 30.0)), required_force_n=float(rng.uniform(-2e4, 6e4)),
+        normal_load_n=load, friction=rng.uniform(0.1, 1.0, N), tire_b=rng.uniform(4, 12, N),
+        tire_c=rng.uniform(1.4, 2.3, N), tire_e=rng.uniform(-1.0, 0.99, N),
+        rolling_radius_m=rng.uniform(0.3, 0.6, N), efficiency_positive=rng.uniform(0.85, 1, N),
+        efficiency_negative=rng.uniform(0.85, 1, N), max_torque_nm=tmax,
+        min_torque_nm=-tmax * rng.choice([0.0, 1.0], N), max_power_w=rng.uniform(2e4, 2e5, N),
+        y_m=np.tile([1.0, -1.0], N // 2) * rng.uniform(0.5, 1.5, N),
+        yaw_moment_nm=float(rng.uniform(-2e4, 2e4)) if yaw else None,
+        previous_torque_nm=rng.uniform(-5e3, 5e3, N) if rate else None,
+        max_torque_step_nm=rng.uniform(0.0, 3e3, N) if rate else None,
+        wheel_speed_radps=rng.uniform(5.0, 40.0, N) if rng.random() < 0.5 else None)
+
+
+def _odd(rng: np.random.Generator, prob: AllocationProblem) -> AllocationProblem:
+    """Problems the fused call must decline: bad numbers, lists, float32, read-only arrays,
+    wheel speeds of another length or type."""
+    kind = int(rng.integers(6))
+    present = [f for f in FIELDS if getattr(prob, f) is not None]
+    field = present[int(rng.integers(len(present)))]
+    arr = np.array(getattr(prob, field), dtype=float)
+    if kind == 0:
+        arr[int(rng.integers(N))] = (np.nan, np.inf, -1.0, 1e300)[int(rng.integers(4))]
+        return dataclasses.replace(prob, **{field: arr})  # type: ignore[arg-type]
+    if kind == 1:
+        return dataclasses.replace(prob, **{field: arr.tolist()})  # type: ignore[arg-type]
+    if kind == 2:
+        return dataclasses.replace(prob, **{field: arr.astype(np.float32)})  # type: ignore[arg-type]
+    if kind == 3:
+        arr.setflags(write=False)
+        return dataclasses.replace(prob, **{field: arr})  # type: ignore[arg-type]
+    if kind == 4:
+        return dataclasses.replace(prob, wheel_speed_radps=np.full(N, 10.0).tolist())
+    return dataclasses.replace(prob, wheel_speed_radps=np.full(N + 1, 10.0))
+
+
+def _same_result(a: AllocationResult, b: AllocationResult) -> None:
+    for f in dataclasses.fields(AllocationResult):
+        if f.name == "solve_time_us":  # OSQP's clock
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), f.name
+        elif isinstance(x, float):
+            assert np.float64(x).tobytes() == np.float64(y).tobytes(), f.name
+        else:
+            assert x == y, f.name
+
+
+def _outcome(fn: Any, prob: AllocationProblem) -> AllocationResult | str:
+    try:
+        return fn(prob)  # type: ignore[no-any-return]
+    except (InputError, ValueError, TypeError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+
+
+@pytest.mark.parametrize("strategy", ["equal_torque", "load_proportional", "locked"])
+def test_baseline_fused_cycle_equals_the_stepwise_path(strategy: str) -> None:
+    rng = np.random.default_rng(41)
+    fused = make_allocator(strategy, N)
+    stepwise = make_allocator(strategy, N)
+    assert isinstance(fused, _Baseline) and isinstance(stepwise, _Baseline)
+    odd = 0
+    for k in range(400):
+        prob = _problem(rng, rate=bool(k % 4), yaw=bool(k % 3 == 0))
+        if k % 3 == 1:
+            prob = _odd(rng, prob)
+            odd += 1
+        a = _outcome(fused.allocate, prob)
+        b = _outcome(stepwise._allocate_stepwise, prob)
+        if isinstance(a, str) or isinstance(b, str):
+            assert a == b
+        else:
+            _same_result(a, b)
+    assert odd > 100
+
+
+def test_optimal_fused_setup_equals_the_stepwise_path() -> None:
+    # Two allocators see the same sequence (their warm starts and caches evolve alike):
+    # one takes the fused call whenever it can, the other always the stepwise path.
+    rng = np.random.default_rng(43)
+    fused = OptimalAllocator(N)
+    stepwise = OptimalAllocator(N)
+    prob = _problem(rng)
+    declined = 0
+    for k in range(300):
+        if k % 25 == 0:
+            prob = _problem(rng, rate=bool(k % 2), yaw=bool(k % 3))
+        # A slowly moving operating point (the warm start matters), now and then odd.
+        prob = dataclasses.replace(prob, required_force_n=prob.required_force_n
+                                   + float(rng.normal(0.0, 300.0)),
+                                   normal_load_n=prob.normal_load_n
+                                   * rng.uniform(0.99, 1.01, N))
+        this = _odd(rng, prob) if k % 7 == 3 else prob
+        declined += this is not prob
+        a = _outcome(fused.allocate, this)
+        b = _outcome(stepwise._allocate_stepwise, this)
+        if isinstance(a, str) or isinstance(b, str):
+            assert a == b
+        else:
+            _same_result(a, b)
+        assert fused._warm == stepwise._warm
+        assert np.array_equal(fused._y_cached, stepwise._y_cached, equal_nan=True)
+        assert np.array_equal(fused._last_f, stepwise._last_f)
+    assert declined > 30
+
+
+def test_optimal_fused_call_declines_without_touching_the_state() -> None:
+    rng = np.random.default_rng(53)
+    alloc = OptimalAllocator(N)
+    alloc.allocate(_problem(rng))
+
+    def state() -> dict[str, np.ndarray]:
+        # Everything but the staging block, which a declined call may have written.
+        return {k: np.copy(v) for k, v in vars(alloc).items()
+                if isinstance(v, np.ndarray) and k != "_inp"}
+
+    before = state()
+    warm = alloc._warm
+    n_declined = 0
+    for _ in range(200):
+        prob = _odd(rng, _problem(rng))
+        if alloc._stage_and_set_up(prob) is None:
+            n_declined += 1
+            assert alloc._warm == warm
+            for k, v in state().items():
+                assert np.array_equal(v, before[k], equal_nan=True), k
+        else:  # it staged (a harmless odd value): the setup ran, the state moved on
+            before = state()
+    assert n_declined > 100
