@@ -212,16 +212,17 @@ def test_duplicate_stamps_are_dropped_and_reported(tmp_path: Path) -> None:
 
 def test_an_error_half_way_keeps_what_was_written(tmp_path: Path,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    original = bag_inputs.InputRouter.decode
+    original = bag_inputs.InputRouter.decode_parsed
     calls = {"n": 0}
 
-    def failing(self: Any, msg: Any) -> Any:
+    def failing(self: Any, msg: Any, fast: Any) -> Any:
         calls["n"] += 1
         if calls["n"] == 60:
             raise BagError("disk on fire")
-        return original(self, msg)
+        return original(self, msg, fast)
 
-    monkeypatch.setattr(bag_inputs.InputRouter, "decode", failing)
+    # the replay decodes each message with decode_parsed (parsed ahead in batches)
+    monkeypatch.setattr(bag_inputs.InputRouter, "decode_parsed", failing)
     run = replay(tmp_path, [DB3], start_s=1.0, duration_s=2.0)
     assert run.report.stopped_early == "disk on fire"
     counts = assert_intact(run)

@@ -5,9 +5,10 @@ per control cycle; through rosbags' generic (de)serializers and the rclpy messag
 that costs ~0.5 ms per cycle, more than the whole cycle budget.  The messages are few and
 their layouts fixed, so:
 
-- outputs are **templates**: the bytes of a message serialized once by the reference path
-  (the ``msg_adapters.ros_outputs`` encoders, serialized with the typestore), with the parts
-  that change per cycle (header stamp, the trailing float64 data) patched in;
+- outputs are **templates** (:mod:`.bag_templates`): the bytes of a message serialized once
+  by the reference path (the ``msg_adapters.ros_outputs`` encoders, serialized with the
+  typestore), with the parts that change per cycle (header stamp, the trailing float64
+  data) patched in;
 - inputs are parsed with ``struct`` on the **happy path only**: a parser returns ``None`` for
   anything unusual (other byte order, new joint names, a value the adapters would reject, a
   size mismatch) and the caller falls back to rosbags + ``msg_adapters.ros_inputs``, which
@@ -29,6 +30,8 @@ import numpy as np
 
 from msg_adapters.ros_inputs import (
     MAX_ACCEL_MPS2,
+    MAX_DEMAND_ACCEL_MPS2,
+    MAX_DEMAND_YAW_ACCEL_RADPS2,
     MAX_GROUND_SPEED_MPS,
     MAX_GYRO_RADPS,
     MAX_WHEEL_SPEED_RADPS,
@@ -36,7 +39,6 @@ from msg_adapters.ros_inputs import (
 )
 
 from ..core.vehicle import FloatArray
-from ..errors import BagError
 
 #: little-endian plain CDR, what every ROS 2 middleware writes on x86/ARM
 CDR_LE = b"\x00\x01\x00\x00"
@@ -56,100 +58,6 @@ def _align4(pos: int) -> int:
 
 def _align8(pos: int) -> int:
     return pos + (-(pos - 4) & 7)
-
-
-def stamp_bytes(t_s: float) -> bytes:
-    """builtin_interfaces/Time of ``t_s``, as ``msg_adapters.ros_outputs.time_msg`` rounds
-    it (floor seconds; non-finite → zero)."""
-    if not math.isfinite(t_s):
-        return _STAMP.pack(0, 0)
-    sec = math.floor(t_s)
-    return _STAMP.pack(sec, min(round((t_s - sec) * 1e9), 999_999_999))
-
-
-# --------------------------------------------------------------------------- outputs
-
-
-class DoublesTemplate:
-    """A message whose only changing parts are the header stamp (optional, the first field)
-    and the float64 values that end it, e.g. a labelled Float64MultiArray, a JointState
-    with only ``effort`` set, a TwistWithCovarianceStamped."""
-
-    def __init__(self, reference: bytes, n_doubles: int, *, stamped: bool) -> None:
-        tail = 8 * n_doubles
-        if not reference.startswith(CDR_LE) or len(reference) < 4 + tail + 8 * stamped:
-            raise BagError("output template: not a little-endian CDR message of that size")
-        self._head = reference[:4] if stamped else reference[:len(reference) - tail]
-        self._mid = reference[12:len(reference) - tail] if stamped else b""
-        self._stamped = stamped
-        self.n = n_doubles
-        # The reference must be reproduced from its own parts.
-        stamp = reference[4:12] if stamped else b""
-        if self._join(stamp, reference[len(reference) - tail:]) != reference:
-            raise BagError("output template does not reproduce its reference message")
-
-    def _join(self, stamp: bytes, doubles: bytes) -> bytes:
-        return b"".join((self._head, stamp, self._mid, doubles))
-
-    def encode(self, doubles: bytes, t_s: float = math.nan) -> bytes:
-        """``doubles``: the ``n`` float64 values, little-endian (``ndarray.tobytes()``)."""
-        if len(doubles) != 8 * self.n:
-            raise BagError(f"output template expects {self.n} values, got {len(doubles) // 8}")
-        return self._join(stamp_bytes(t_s) if self._stamped else b"", doubles)
-
-
-def _string_block(text: str) -> tuple[bytes, int]:
-    """A CDR string that starts aligned: length (with the NUL), bytes, NUL, then the padding
-    that aligns what follows to 4 — and the size of that padding."""
-    raw = text.encode()
-    pad = -(len(raw) + 1) & 3
-    return _U32.pack(len(raw) + 1) + raw + b"\x00" * (1 + pad), pad
-
-
-class DiagnosticStatusEncoder:
-    """diagnostic_msgs/DiagnosticStatus with a fixed name, hardware id and keys: level byte,
-    name, message, hardware_id, then the KeyValue sequence (strings aligned to 4).
-
-    Every string starts aligned (the level byte is followed by 3 bytes of padding), so each
-    string's block, padding included, does not depend on where it is; only the message's
-    last string goes without its padding."""
-
-    #: encoded value strings kept (values repeat: status names, counts, zeros)
-    CACHE = 4096
-
-    def __init__(self, name: str, hardware_id: str, keys: Sequence[str]) -> None:
-        if not keys:
-            raise BagError("diagnostic status encoder: no keys")
-        self._name = _string_block(name)[0]
-        self._hardware_id = _string_block(hardware_id)[0] + _U32.pack(len(keys))
-        self._keys = [_string_block(k)[0] for k in keys]
-        self._blocks: dict[str, tuple[bytes, int]] = {}
-
-    def _block(self, text: str) -> tuple[bytes, int]:
-        b = self._blocks.get(text)
-        if b is None:
-            if len(self._blocks) >= self.CACHE:
-                self._blocks.clear()
-            b = self._blocks[text] = _string_block(text)
-        return b
-
-    def encode(self, level: int, message: str, values: Sequence[str]) -> bytes:
-        if len(values) != len(self._keys):
-            raise BagError(f"diagnostic status: {len(values)} values for "
-                           f"{len(self._keys)} keys")
-        blocks = [self._block(v) for v in values]
-        parts = [CDR_LE, _LEVELS[level], self._name, self._block(message)[0],
-                 self._hardware_id]
-        for k, (b, _) in zip(self._keys, blocks, strict=True):
-            parts.append(k)
-            parts.append(b)
-        out = b"".join(parts)
-        pad = blocks[-1][1]
-        return out[:len(out) - pad] if pad else out
-
-
-#: a level byte and the padding after it
-_LEVELS = tuple(bytes((i, 0, 0, 0)) for i in range(256))
 
 
 # --------------------------------------------------------------------------- inputs
@@ -200,6 +108,9 @@ class JointStateParser:
         self._names: bytes | None = None
         self._pick: Callable[[tuple[float, ...]], tuple[float, ...]] = tuple
         self._values: struct.Struct | None = None
+        #: (bytes from the frame_id to the position count, where the velocity count, the
+        #: velocities and the effort count are) of the last fully parsed message
+        self._layout: tuple[bytes, int, int, int, struct.Struct] | None = None
 
     def learn(self, data: bytes, names: Sequence[str]) -> None:
         """Remember the name block of an accepted message (its bytes and the wheel order)."""
@@ -215,6 +126,7 @@ class JointStateParser:
         sel = [index[j] for j in self.joint_names]
         self._names = data[pos:end]
         self._values = struct.Struct(f"<{len(names)}d")
+        self._layout = None
         if sel == list(range(len(names))):
             self._pick = tuple
         elif len(sel) == 1:
@@ -223,6 +135,62 @@ class JointStateParser:
             self._pick = operator.itemgetter(*sel)
 
     def parse(self, data: bytes) -> tuple[float | None, FloatArray, FloatArray] | None:
+        layout = self._layout
+        if layout is not None and data.startswith(layout[0], 12):
+            got = self._parse_known(data, layout)
+            if got is not None:
+                return got
+        return self._parse(data)
+
+    def _parse_known(self, data: bytes, layout: tuple[bytes, int, int, int, struct.Struct]
+                     ) -> tuple[float | None, FloatArray, FloatArray] | None:
+        """A message whose bytes from the frame_id to the position count equal those of a
+        message :meth:`_parse` accepted (same frame_id, names, number of positions): the
+        counts and values sit at fixed offsets.  None: let :meth:`_parse` decide."""
+        values = self._values
+        if values is None or not data.startswith(CDR_LE[:2]):
+            return None
+        _, vel_count, vel, eff_count, whole = layout
+        count = values.size // 8
+        try:
+            # stamp, velocity count, velocities, effort count, efforts: one unpack
+            v = whole.unpack_from(data, 4)
+            if v[2] != count or v[3 + count] != count:
+                raise ValueError("not a message with efforts")
+            sec, nsec = v[0], v[1]
+            velocity, effort = v[3:3 + count], v[4 + count:]
+            end = eff_count + 8 + values.size
+        except _GARBAGE:
+            try:
+                sec, nsec = _STAMP.unpack_from(data, 4)
+                (n_vel,) = _U32.unpack_from(data, vel_count)
+                if n_vel != count:
+                    return None
+                (n_eff,) = _U32.unpack_from(data, eff_count)
+                velocity = values.unpack_from(data, vel)
+                effort = None
+                if n_eff:
+                    if n_eff != count:
+                        return None
+                    end = eff_count + 8 + values.size
+                    effort = values.unpack_from(data, eff_count + 8)
+                else:
+                    end = eff_count + 4
+            except _GARBAGE:
+                return None
+        if (nsec >= 1_000_000_000 or not _size_ok(data, end)
+                or not _within(velocity, MAX_WHEEL_SPEED_RADPS)):
+            return None
+        if effort is None:
+            torque = np.full(self.n, np.nan)
+        elif _within(effort, MAX_WHEEL_TORQUE_NM):
+            torque = np.array(self._pick(effort))
+        else:
+            return None
+        stamp = None if sec == 0 and nsec == 0 else sec + nsec * 1e-9
+        return stamp, np.array(self._pick(velocity)), torque
+
+    def _parse(self, data: bytes) -> tuple[float | None, FloatArray, FloatArray] | None:
         names, values = self._names, self._values
         if names is None or values is None or not data.startswith(CDR_LE[:2]):
             return None
@@ -235,15 +203,19 @@ class JointStateParser:
             pos = _align4(pos + len(names))
             (n,) = _U32.unpack_from(data, pos)  # position: not used
             pos += 4
+            prefix_end = pos
             if n:
                 pos = _align8(pos) + 8 * n
             pos = _align4(pos)
+            vel_count = pos
             (n,) = _U32.unpack_from(data, pos)
             if n != count:
                 return None
             pos = _align8(pos + 4)
+            vel = pos
             velocity = values.unpack_from(data, pos)
             pos = _align4(pos + 8 * n)
+            eff_count = pos
             (n,) = _U32.unpack_from(data, pos)
             pos += 4
             effort = None
@@ -263,6 +235,11 @@ class JointStateParser:
             torque = np.array(self._pick(effort))
         else:
             return None
+        if effort is None or eff_count + 8 == pos - 8 * count:
+            # the layout of this message, for the next ones (the effort after its count and
+            # 4 bytes of padding, as _parse_known assumes)
+            self._layout = (data[12:prefix_end], vel_count, vel, eff_count, struct.Struct(
+                f"<iI{vel_count - 12}xI{vel - vel_count - 4}x{count}dI4x{count}d"))
         return stamp, np.array(self._pick(velocity)), torque
 
 
@@ -319,3 +296,24 @@ def parse_odometry_speed(data: bytes) -> tuple[float | None, float] | None:
     if not _size_ok(data, pos + 8 * _ODOM_DOUBLES) or not abs(v) <= MAX_GROUND_SPEED_MPS:
         return None
     return stamp, v
+
+
+_ACCEL = struct.Struct("<6d")
+
+
+def parse_accel_demand(data: bytes) -> tuple[float | None, float, float] | None:
+    """geometry_msgs/AccelStamped → (stamp, linear.x, angular.z) as
+    ``msg_adapters.ros_inputs.accel_to_demand`` reads them (None: a value it rejects)."""
+    if not data.startswith(CDR_LE[:2]):
+        return None
+    try:
+        stamp, pos = _header(data)
+        pos = _align8(pos)
+        ax, _, _, _, _, yaw = _ACCEL.unpack_from(data, pos)
+    except _GARBAGE:
+        return None
+    # a NaN fails both comparisons, an infinity the bound
+    if (not _size_ok(data, pos + _ACCEL.size) or not abs(ax) <= MAX_DEMAND_ACCEL_MPS2
+            or not abs(yaw) <= MAX_DEMAND_YAW_ACCEL_RADPS2):
+        return None
+    return stamp, ax, yaw

@@ -12,7 +12,7 @@ whatever they do not accept takes the adapter path, which has the final word.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +28,7 @@ from msg_adapters.ros_inputs import (
     wrench_to_demand,
 )
 
+from ..core.types import Demand
 from ..core.vehicle import GRAVITY_MPS2, VehicleParams
 from ..errors import BagError, ConfigError, InputError
 from ..replay.events import (
@@ -38,7 +39,7 @@ from ..replay.events import (
     WheelSample,
 )
 from ..ros import topics
-from .bag_cdr import JointStateParser, parse_imu, parse_odometry_speed
+from .bag_cdr import JointStateParser, parse_accel_demand, parse_imu, parse_odometry_speed
 from .bag_reader import BagMessage, BagTopic, normalize_topic
 
 #: input role → (default topic, message type)
@@ -148,14 +149,28 @@ class InputRouter:
             tally.first_t_s, tally.first_reason = t_s, reason
         tally.count += 1
 
+    def parse_ahead(self, msgs: Sequence[BagMessage]) -> list[InputEvent | None]:
+        """The fast parsers' sample of each message (None: unused topic, or not one the fast
+        parsers take), for :meth:`decode`; changes nothing that decoding depends on."""
+        by_topic, fast = self._by_topic, self._fast
+        out: list[InputEvent | None] = []
+        append = out.append
+        for m in msgs:
+            role = by_topic.get(m.topic)
+            append(None if role is None else fast(role, m.data, m.t_ns * 1e-9))
+        return out
+
     def decode(self, msg: BagMessage) -> list[InputEvent]:
         """The samples in ``msg`` (none for unused topics and dropped messages)."""
+        return self.decode_parsed(msg, self.parse_ahead((msg,))[0])
+
+    def decode_parsed(self, msg: BagMessage, fast: InputEvent | None) -> list[InputEvent]:
+        """:meth:`decode` of a message whose :meth:`parse_ahead` result is ``fast``."""
         self.last_undecodable = False
         role = self._by_topic.get(msg.topic)
         if role is None:
             return []
         t_s = msg.t_ns * 1e-9
-        fast = self._fast(role, msg.data, t_s)
         if fast is not None:
             return [fast] if self._in_order(msg.topic, fast.stamp_s, t_s) else []
         try:
@@ -189,6 +204,10 @@ class InputRouter:
         if role == "odom":
             o = parse_odometry_speed(data)
             return None if o is None else GroundSpeedSample(t_s, o[1], o[0])
+        if role == "accel_demand":
+            a = parse_accel_demand(data)
+            return None if a is None else DemandSample(
+                t_s, Demand(t_s=t_s, accel_x_mps2=a[1], yaw_accel_radps2=a[2]), a[0])
         return None
 
     def _in_order(self, source: str, stamp: float | None, t_s: float) -> bool:

@@ -5,22 +5,21 @@ them), at the live rates: commands every cycle, status topics at ``status_rate_h
 
 The encoders build rclpy messages; converting them to rosbags messages (:mod:`.msg_convert`)
 and serializing those with the typestore costs ~0.4 ms per cycle, so that *reference path*
-runs on the first cycle only.  Its bytes become :class:`.bag_cdr.DoublesTemplate` s, and
-every later message is its template with this cycle's stamp and values patched in (the
-values in the encoders' order, below).  The first cycle checks that the patched bytes equal
-the reference bytes; if an encoder's layout ever changes so that they do not, the recorder
-stays on the reference path (``fast`` is False; test_replay_io checks it is True and that
-every message of a replay equals the reference path's).  /diagnostics (2 Hz, variable
-content) always takes the reference path.
+runs on the first cycle only.  Its bytes become :class:`.bag_templates.DoublesTemplate` s,
+and every later message is its template with this cycle's stamp and values patched in (the
+values in the encoders' order, :mod:`.bag_templates`).  The first cycle checks that the
+patched bytes equal the reference bytes; if an encoder's layout ever changes so that they
+do not, the recorder stays on the reference path (``fast`` is False; test_replay_io checks
+it is True and that every message of a replay equals the reference path's).  /diagnostics
+(2 Hz, variable content) is serialized by hand
+(:func:`.bag_templates.encode_diagnostic_array`) once its first message equals the
+reference path's.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from typing import Any
-
-import numpy as np
 
 from msg_adapters.ros_outputs import (
     AllocationEncoder,
@@ -33,15 +32,30 @@ from msg_adapters.ros_outputs import (
     velocity_msg,
 )
 
-from ..core.efficiency import MobilityIndices, PowerBalance
-from ..core.types import AllocationResult, Estimate
+from ..core.types import AllocationResult
 from ..core.vehicle import FloatArray, VehicleParams
-from ..errors import InputError, WpmError
+from ..diagnostics import Diagnostic
+from ..errors import BagError, InputError, WpmError
 from ..pipeline import CycleOutput
 from ..replay.engine import CycleRecord
 from ..ros import topics
-from ..ros.trip import TRIP_FIELDS, PowerSample, TripMonitor
-from .bag_cdr import DiagnosticStatusEncoder, DoublesTemplate
+from ..ros.trip import TRIP_FIELDS, TripMonitor
+from .bag_templates import (
+    EFFICIENCY,
+    MOBILITY,
+    TRIP,
+    DiagnosticStatusEncoder,
+    DoublesTemplate,
+    efficiency_values,
+    encode_diagnostic_array,
+    estimate_bytes,
+    f8_bytes,
+    mobility_values,
+    pack_doubles,
+    stamp_bytes,
+    velocity_bytes,
+    wheels_bytes,
+)
 from .bag_writer import BagWriter
 from .msg_convert import RosToRosbags
 
@@ -70,9 +84,9 @@ _ESTIMATE = absolute(topics.ESTIMATE)
 _VELOCITY = absolute(topics.VELOCITY)
 _ALLOC_STATUS = absolute(topics.ALLOCATION_STATUS)
 _ALLOC_WHEELS = absolute(topics.ALLOCATION_WHEELS)
-_EFFICIENCY = absolute(topics.EFFICIENCY)
-_MOBILITY = absolute(topics.MOBILITY)
-_TRIP = absolute(topics.TRIP)
+_EFFICIENCY_T = absolute(topics.EFFICIENCY)
+_MOBILITY_T = absolute(topics.MOBILITY)
+_TRIP_T = absolute(topics.TRIP)
 _DIAGNOSTICS = absolute(topics.DIAGNOSTICS)
 #: the numbers of the allocation status, as AllocationEncoder.status_msg formats them
 _STATUS_NUMBERS = "\x00".join(("%.1f", "%.1f", "%.1f", "%.1f", "%s", "%.1f", "%.1f", "%.4f",
@@ -81,8 +95,8 @@ _STATUS_NUMBERS = "\x00".join(("%.1f", "%.1f", "%.1f", "%.1f", "%s", "%.1f", "%.
 _COMMAND_INDICES = (0, 1)
 _STATUS_INDICES = tuple(range(9))
 #: the topics with a template (all but the allocation status and /diagnostics)
-_TEMPLATED = (_COMMANDS, _WHEEL_COMMANDS, _ESTIMATE, _VELOCITY, _ALLOC_WHEELS, _EFFICIENCY,
-              _MOBILITY, _TRIP)
+_TEMPLATED = (_COMMANDS, _WHEEL_COMMANDS, _ESTIMATE, _VELOCITY, _ALLOC_WHEELS, _EFFICIENCY_T,
+              _MOBILITY_T, _TRIP_T)
 
 
 class _Every:
@@ -105,49 +119,6 @@ def _zero_solve_times(values: Any) -> None:
     for kv in values:
         if kv.key == "solve_time_us":
             kv.value = "0.0"
-
-
-def _estimate_values(e: Estimate) -> FloatArray:
-    """``EstimateCodec.encode``'s data: ESTIMATE_SCALARS, then the wheel table by rows."""
-    return np.concatenate(((e.t_s, e.speed_mps, e.speed_var, e.accel_mps2, e.accel_var,
-                            e.yaw_rate_radps, e.grade_rad), e.slip, e.slip_var,
-                           e.normal_load_n, e.normal_load_var, e.rolling_radius_m,
-                           e.friction_utilisation, e.friction_peak, e.friction_peak_var,
-                           e.wheel_valid), dtype=np.float64)
-
-
-_TWIST = struct.Struct("<7d")
-_TWIST_ZEROS = bytes(8 * 34)
-_MINUS_ONE = struct.pack("<d", -1.0)
-
-
-def _velocity_values(e: Estimate) -> bytes:
-    """``velocity_msg``'s twist (linear.x, angular.z) and covariance (speed variance or −1
-    in [0], −1 in [35])."""
-    var = e.speed_var if math.isfinite(e.speed_var) else -1.0
-    return b"".join((_TWIST.pack(e.speed_mps, 0.0, 0.0, 0.0, 0.0, e.yaw_rate_radps, var),
-                     _TWIST_ZEROS, _MINUS_ONE))
-
-
-def _wheels_values(r: AllocationResult) -> FloatArray:
-    """``AllocationEncoder.wheels_msg``'s ALLOCATION_WHEEL_ROWS × wheels table."""
-    return np.concatenate((r.torque_nm, r.force_n, r.slip, r.saturated), dtype=np.float64)
-
-
-def _efficiency_values(b: PowerBalance, consumption: float) -> tuple[float, ...]:
-    """``efficiency_msg``'s EFFICIENCY_FIELDS."""
-    return (b.slip_efficiency, b.driveline_efficiency, b.running_gear_efficiency,
-            b.overall_efficiency, b.wheel_input_w, b.slip_loss_w, b.rolling_loss_w,
-            b.driveline_loss_w, b.transmission_loss_w, b.output_w, b.engine_w, consumption)
-
-
-def _mobility_values(m: MobilityIndices) -> tuple[float, ...]:
-    """``mobility_msg``'s MOBILITY_FIELDS."""
-    return (m.p_x, m.p_mu, m.max_traction_n, m.grip_traction_n, m.resistance_n)
-
-
-def _pack(values: tuple[float, ...]) -> bytes:
-    return struct.pack(f"<{len(values)}d", *values)
 
 
 class OutputRecorder:
@@ -186,6 +157,11 @@ class OutputRecorder:
             "slip_loss_w", "driveline_loss_w", "p_x", "p_mu"))
         #: allocation status string → DiagnosticStatus level, as the encoder gives it
         self._alloc_level: dict[str, int] = {}
+        #: the fixed parts of the templates, in the order _record_fast uses them
+        self._heads: tuple[bytes, ...] = ()
+        self._est_size = self._wheels_size = 0
+        #: /diagnostics serialized by hand (None: not yet checked against the reference)
+        self._diag_fast: bool | None = None
 
     def _reference(self, msg: Any) -> bytes:
         """The reference path: rclpy message → rosbags message → CDR."""
@@ -194,16 +170,21 @@ class OutputRecorder:
 
     def record(self, rec: CycleRecord) -> None:
         out = rec.primary
+        t_s = out.t_s
         # Bag clocks are epoch times: a float second has ~0.2 µs resolution there, so the
         # stamp is rounded to the microsecond (exact) rather than carrying float noise.
-        t_ns = round(out.t_s * 1e6) * 1000
-        self._trip(out)
-        status_due = self._status.due(out.t_s)
+        t_ns = round(t_s * 1e6) * 1000
+        b, m = out.balance, out.mobility
+        self.trip.add(t_s, out.estimate.speed_mps, b.engine_w, b.wheel_input_w, b.output_w,
+                      b.slip_loss_w, b.driveline_loss_w, m.p_x, m.p_mu)
+        status_due = self._status.due(t_s)
         if self.fast:
             self._record_fast(out, t_ns, status_due)
         else:
             self._record_reference(out, t_ns, status_due)
-        self._diagnostics(out, t_ns)
+        changed = self._levels_changed(out)
+        if self._diag.due(t_s) or changed:
+            self._diagnostics(out, t_ns)
 
     # -- the per-cycle path -------------------------------------------------------------------
     def _torque_bytes(self, torque: FloatArray) -> bytes:
@@ -212,25 +193,30 @@ class OutputRecorder:
         if torque.shape != (self._n,) or not math.isfinite(sum(torque.tolist())):
             # the encoder's check: publishing NaN would reach the drives
             raise InputError("refusing to publish a non-finite torque command")
-        return np.ascontiguousarray(torque, dtype=np.float64).tobytes()
+        return f8_bytes(torque)
 
     def _record_fast(self, out: CycleOutput, t_ns: int, status_due: bool) -> None:
-        tp = self._templates
+        # the templates' fixed parts around this cycle's stamp and values (checked against
+        # the reference path on the first cycle)
+        h = self._heads
         torque = self._torque_bytes(out.command.torque_nm)
-        datas = [tp[_COMMANDS].encode(torque), tp[_WHEEL_COMMANDS].encode(torque, out.t_s)]
+        cmd = h[0] + torque
+        wcmd = b"".join((h[1], stamp_bytes(out.t_s), h[2], torque))
         if not status_due:
-            self._put_many(t_ns, _COMMAND_INDICES, datas)
+            self._put_many(t_ns, _COMMAND_INDICES, (cmd, wcmd))
             return
         e, a = out.estimate, out.allocation
-        datas += (tp[_ESTIMATE].encode(_estimate_values(e).tobytes()),
-                  tp[_VELOCITY].encode(_velocity_values(e), e.t_s),
-                  self._status_bytes(a),
-                  tp[_ALLOC_WHEELS].encode(_wheels_values(a).tobytes()),
-                  tp[_EFFICIENCY].encode(
-                      _pack(_efficiency_values(out.balance, out.consumption_per_km))),
-                  tp[_MOBILITY].encode(_pack(_mobility_values(out.mobility))),
-                  tp[_TRIP].encode(_pack(self.trip.values())))
-        self._put_many(t_ns, _STATUS_INDICES, datas)
+        est = estimate_bytes(e)
+        wheels = wheels_bytes(a)
+        if len(est) != self._est_size or len(wheels) != self._wheels_size:
+            raise BagError("estimate or allocation of another size than the first cycle's")
+        self._put_many(t_ns, _STATUS_INDICES, (
+            cmd, wcmd, h[3] + est,
+            b"".join((h[4], stamp_bytes(e.t_s), h[5], velocity_bytes(e))),
+            self._status_bytes(a), h[6] + wheels,
+            h[7] + EFFICIENCY.pack(*efficiency_values(out.balance, out.consumption_per_km)),
+            h[8] + MOBILITY.pack(*mobility_values(out.mobility)),
+            h[9] + TRIP.pack(*self.trip.values())))
 
     def _status_bytes(self, r: AllocationResult) -> bytes:
         """``AllocationEncoder.status_msg`` (solve time zeroed when deterministic); the
@@ -241,15 +227,16 @@ class OutputRecorder:
             level = self._alloc_level[status] = self._reference(
                 self.allocation.status_msg(r, self.strategy))[4]
         flags = r.saturated.tolist()
-        sat = (",".join(n for n, f in zip(self.vehicle.wheel_names, flags, strict=True) if f)
-               if True in flags else "")
+        sat_s = (",".join(n for n, f in zip(self.vehicle.wheel_names, flags, strict=True)
+                          if f)
+                 if True in flags else "")
         solve = "0.0" if self.deterministic else f"{r.solve_time_us:.1f}"
         # one %-format for the numbers (the encoder's f-strings, same digits)
         total, unalloc, yaw, unalloc_yaw, its, slip_loss, drl_loss, p_x, p_mu = (
             _STATUS_NUMBERS % (r.total_force_n, r.unallocated_force_n, r.yaw_moment_nm,
                                r.unallocated_yaw_moment_nm, r.iterations, r.slip_loss_w,
                                r.driveline_loss_w, r.p_x, r.p_mu)).split("\x00")
-        values = (self.strategy, status, total, unalloc, yaw, unalloc_yaw, sat, solve, its,
+        values = (self.strategy, status, total, unalloc, yaw, unalloc_yaw, sat_s, solve, its,
                   slip_loss, drl_loss, p_x, p_mu)
         return self._status_cdr.encode(level, status + (f": {r.message}" if r.message else ""),
                                        values)
@@ -269,10 +256,11 @@ class OutputRecorder:
                 _VELOCITY: self._reference(velocity_msg(out.estimate, self.frame_id)),
                 _ALLOC_STATUS: self._reference(status),
                 _ALLOC_WHEELS: self._reference(self.allocation.wheels_msg(out.allocation)),
-                _EFFICIENCY: self._reference(efficiency_msg(out.balance,
-                                                            out.consumption_per_km)),
-                _MOBILITY: self._reference(mobility_msg(out.mobility)),
-                _TRIP: self._reference(labelled_vector_msg(TRIP_FIELDS, self.trip.values())),
+                _EFFICIENCY_T: self._reference(efficiency_msg(out.balance,
+                                                              out.consumption_per_km)),
+                _MOBILITY_T: self._reference(mobility_msg(out.mobility)),
+                _TRIP_T: self._reference(labelled_vector_msg(TRIP_FIELDS,
+                                                             self.trip.values())),
             }
         for topic, data in ref.items():
             self._puts[topic](t_ns, data)
@@ -286,13 +274,13 @@ class OutputRecorder:
         values: dict[str, tuple[bytes, bool]] = {
             _COMMANDS: (self._torque_bytes(out.command.torque_nm), False),
             _WHEEL_COMMANDS: (self._torque_bytes(out.command.torque_nm), True),
-            _ESTIMATE: (_estimate_values(e).tobytes(), False),
-            _VELOCITY: (_velocity_values(e), True),
-            _ALLOC_WHEELS: (_wheels_values(a).tobytes(), False),
-            _EFFICIENCY: (_pack(_efficiency_values(out.balance, out.consumption_per_km)),
-                          False),
-            _MOBILITY: (_pack(_mobility_values(out.mobility)), False),
-            _TRIP: (_pack(self.trip.values()), False),
+            _ESTIMATE: (estimate_bytes(e), False),
+            _VELOCITY: (velocity_bytes(e), True),
+            _ALLOC_WHEELS: (wheels_bytes(a), False),
+            _EFFICIENCY_T: (pack_doubles(efficiency_values(out.balance, out.consumption_per_km)),
+                            False),
+            _MOBILITY_T: (pack_doubles(mobility_values(out.mobility)), False),
+            _TRIP_T: (pack_doubles(self.trip.values()), False),
         }
         times = {_WHEEL_COMMANDS: out.t_s, _VELOCITY: e.t_s}
         try:
@@ -303,28 +291,57 @@ class OutputRecorder:
                 self._templates[topic] = tpl
         except (WpmError, ValueError):
             return False
+        tp = self._templates
+        self._heads = (tp[_COMMANDS].head, tp[_WHEEL_COMMANDS].head, tp[_WHEEL_COMMANDS].mid,
+                       tp[_ESTIMATE].head, tp[_VELOCITY].head, tp[_VELOCITY].mid,
+                       tp[_ALLOC_WHEELS].head, tp[_EFFICIENCY_T].head, tp[_MOBILITY_T].head,
+                       tp[_TRIP_T].head)
+        self._est_size = len(values[_ESTIMATE][0])
+        self._wheels_size = len(values[_ALLOC_WHEELS][0])
+        # the per-cycle efficiency and mobility packs must give the encoders' values
+        if (EFFICIENCY.size, MOBILITY.size) != (len(values[_EFFICIENCY_T][0]),
+                                                  len(values[_MOBILITY_T][0])):
+            return False
         return self._status_bytes(a) == ref[_ALLOC_STATUS]
 
-    def _trip(self, out: CycleOutput) -> None:
-        b = out.balance
-        self.trip.update(PowerSample(out.t_s, out.estimate.speed_mps, b.engine_w,
-                                     b.wheel_input_w, b.output_w, b.slip_loss_w,
-                                     b.driveline_loss_w, out.mobility.p_x, out.mobility.p_mu))
+    # -- /diagnostics --------------------------------------------------------------------------
+    def _levels_changed(self, out: CycleOutput) -> bool:
+        """Whether a pipeline status changed level since the last cycle (checked every
+        cycle; the message itself goes out only when due or changed)."""
+        levels = self._levels
+        changed = False
+        # the levels only: a message is formatted when it goes out
+        for name, level in out.diagnostic_levels:
+            if levels.get(name) != level:
+                changed = True
+                levels[name] = level
+        return changed
 
     def _diagnostics(self, out: CycleOutput, t_ns: int) -> None:
-        # The pipeline's statuses are checked for level changes every cycle; the trip
-        # summary (formatted, slower to build) goes out with them when a message is due.
-        changed = False
-        for d in out.diagnostics:
-            if self._levels.get(d.name) != int(d.level):
-                changed = True
-                self._levels[d.name] = int(d.level)
-        if not (self._diag.due(out.t_s) or changed):
+        # The trip summary (formatted, slower to build) goes out with the pipeline's
+        # statuses when a message is due.
+        diags = [*out.diagnostics, *self.trip.diagnostics()]
+        if self._diag_fast:
+            self._puts[_DIAGNOSTICS](t_ns, self._diagnostics_bytes(diags, out.t_s))
             return
-        msg = diagnostic_array([*out.diagnostics, *self.trip.diagnostics()], out.t_s,
-                               self.vehicle.name)
+        msg = diagnostic_array(diags, out.t_s, self.vehicle.name)
         for st in msg.status:
             st.name = f"{self.node_name}: {st.name}"
             if self.deterministic:
                 _zero_solve_times(st.values)
-        self._puts[_DIAGNOSTICS](t_ns, self._reference(msg))
+        data = self._reference(msg)
+        # the first message decides whether the hand-made CDR reproduces the reference
+        # (only once the other topics are on their fast path too)
+        if self.fast and self._diag_fast is None:
+            self._diag_fast = self._diagnostics_bytes(diags, out.t_s) == data
+        self._puts[_DIAGNOSTICS](t_ns, data)
+
+    def _diagnostics_bytes(self, diags: list[Diagnostic], t_s: float) -> bytes:
+        """``diagnostic_array`` as named, solve times zeroed, serialized by hand."""
+        prefix = self.node_name + ": "
+        zero = self.deterministic
+        hw = self.vehicle.name
+        return encode_diagnostic_array(t_s, "", [
+            (min(max(int(d.level), 0), 3), prefix + d.name, d.message, hw,
+             [(k, "0.0" if zero and k == "solve_time_us" else v) for k, v in d.values])
+            for d in diags])

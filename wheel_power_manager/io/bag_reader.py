@@ -21,7 +21,7 @@ import heapq
 from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
@@ -64,8 +64,7 @@ class BagTopic:
     decodable: bool
 
 
-@dataclass(frozen=True)
-class BagMessage:
+class BagMessage(NamedTuple):
     """One recorded message: receive time, topic (remapped), type and CDR bytes."""
 
     t_ns: int
@@ -369,19 +368,36 @@ class BagReader:
                  stop_ns: int | None = None) -> Iterator[BagMessage]:
         """Every selected message of every bag with ``start_ns <= t_ns < stop_ns``, merged in
         time order (ties: the earlier bag first, then recorded order)."""
+        if len(self._sources) == 1:
+            # one bag needs no merge (no sort key, a generator level less per message)
+            yield from self._plain(self._sources[0], self._conns[0], start_ns, stop_ns)
+            return
         streams = [self._stream(s, conns, start_ns, stop_ns)
                    for s, conns in zip(self._sources, self._conns, strict=True)]
-        # one bag needs no merge (a generator level less per message)
-        merged = streams[0] if len(streams) == 1 else heapq.merge(*streams)
-        for _, _, _, msg in merged:
+        for _, _, _, msg in heapq.merge(*streams):
             yield msg
 
     def _stream(self, src: _Source, conns: list[Connection], start_ns: int | None,
                 stop_ns: int | None) -> Iterator[tuple[int, int, int, BagMessage]]:
-        for seq, (t_ns, conn, data) in enumerate(src.messages(conns, start_ns, stop_ns)):
-            name = normalize_topic(conn.topic)
-            yield t_ns, src.index, seq, BagMessage(t_ns, self.remap.get(name, name),
-                                                   conn.msgtype, data, src.index)
+        """The messages of one bag with their merge key (time, bag, recorded order)."""
+        index = src.index
+        for seq, msg in enumerate(self._plain(src, conns, start_ns, stop_ns)):
+            yield msg.t_ns, index, seq, msg
+
+    def _plain(self, src: _Source, conns: list[Connection], start_ns: int | None,
+               stop_ns: int | None) -> Iterator[BagMessage]:
+        # the replay name of each connection, worked out once
+        names: dict[int, str] = {}
+        for c in conns:
+            name = normalize_topic(c.topic)
+            names[id(c)] = self.remap.get(name, name)
+        index = src.index
+        for t_ns, conn, data in src.messages(conns, start_ns, stop_ns):
+            topic = names.get(id(conn))
+            if topic is None:
+                name = normalize_topic(conn.topic)
+                topic = self.remap.get(name, name)
+            yield BagMessage(t_ns, topic, conn.msgtype, data, index)
 
     def deserialize(self, msg: BagMessage) -> Any:
         """The message as a rosbags dataclass (same field names as rclpy messages)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -149,6 +150,10 @@ def run_replay(opts: ReplayOptions,
                 writer.close()
 
 
+#: messages read and parsed together (a bounded read-ahead)
+_BATCH = 64
+
+
 def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
             settings: ReplaySettings, vehicle: VehicleParams, terrain: TerrainSpec,
             writer: BagWriter | None, log: CycleLog, name: str, out: Path | None,
@@ -187,21 +192,27 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
     last_ns = -(2**63)
     try:
         for _ in range(opts.loops):
-            for msg in reader.messages(start, stop):
-                t_ns = msg.t_ns + offset_ns
-                shifted = msg if not offset_ns else type(msg)(t_ns, msg.topic, msg.msgtype,
-                                                               msg.data, msg.source)
-                events = router.decode(shifted)
-                if copy and not router.last_undecodable:
-                    copy[msg.topic](t_ns, msg.data)
-                if t_ns < last_ns:
-                    router.drop(msg.topic, "receive_backwards", t_ns * 1e-9,
-                                f"{(last_ns - t_ns) * 1e-9:.6f} s before the previous message")
-                    continue
-                last_ns = t_ns
-                for ev in events:
-                    engine.push(ev)
-                progress.update((t_ns - start) * 1e-9)
+            messages = reader.messages(start, stop)
+            while batch := list(islice(messages, _BATCH)):
+                if offset_ns:
+                    batch = [type(m)(m.t_ns + offset_ns, m.topic, m.msgtype, m.data, m.source)
+                             for m in batch]
+                # the parsing (no state) of a batch in one loop: faster than one message
+                # between two control cycles
+                for shifted, fast in zip(batch, router.parse_ahead(batch), strict=True):
+                    t_ns = shifted.t_ns
+                    events = router.decode_parsed(shifted, fast)
+                    if copy and not router.last_undecodable:
+                        copy[shifted.topic](t_ns, shifted.data)
+                    if t_ns < last_ns:
+                        router.drop(shifted.topic, "receive_backwards", t_ns * 1e-9,
+                                    f"{(last_ns - t_ns) * 1e-9:.6f} s before the previous "
+                                    "message")
+                        continue
+                    last_ns = t_ns
+                    for ev in events:
+                        engine.push(ev)
+                    progress.update((t_ns - start) * 1e-9)
             # The next pass starts one control period after this one ended, on a fresh
             # stamp sequence (a bag loop restarts the sender's stamps).
             offset_ns = max(last_ns, start) - start + round(1e9 / opts.control_rate_hz)

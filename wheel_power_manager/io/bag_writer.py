@@ -31,14 +31,11 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ..errors import BagError
+from .bag_journal import McapQueue
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 #: a sqlite3 bag is committed this often (messages), bounding what a kill can lose
 _SQLITE_COMMIT_EVERY = 5000
-#: an MCAP Message record: opcode, record length, channel id, sequence, log and publish time
-_MCAP_MESSAGE = struct.Struct("<BQHIQQ")
-#: rosbags closes an MCAP chunk once it is larger than this (storage_mcap.McapWriter.write)
-_MCAP_CHUNK_BYTES = 2**20
 
 #: writes one serialized message on one topic: (receive time ns, CDR bytes)
 ChannelWriter = Callable[[int, bytes], None]
@@ -63,7 +60,9 @@ class BagWriter:
         self._writer: Writer | None = None
         self._conns: dict[str, Connection] = {}
         self._types: dict[str, str] = {}
-        self.counts: dict[str, int] = {}
+        self._counts: dict[str, int] = {}
+        #: the queue of an MCAP bag's messages (None: written one by one through rosbags)
+        self._queue: McapQueue | None = None
         self._since_commit = 0
         self._closed = False
         self._puts: dict[str, ChannelWriter] = {}
@@ -74,6 +73,16 @@ class BagWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written, by topic."""
+        self._sync_counts()
+        return self._counts
+
+    def _sync_counts(self) -> None:
+        if self._queue is not None:
+            self._queue.flush()
 
     @property
     def is_open(self) -> bool:
@@ -100,6 +109,7 @@ class BagWriter:
         """Declare a topic (idempotent).  Without ``msgdef`` the definition comes from the
         typestore, so the bag carries the full definition of every type it holds."""
         w = self._require_open()
+        self._sync_counts()  # the queued messages go before anything else is written
         if topic in self._conns:
             if self._types[topic] != msgtype:
                 raise BagError(f"{self.path}: topic {topic} already has type "
@@ -114,7 +124,7 @@ class BagWriter:
             raise BagError(f"{self.path}: cannot add topic {topic} ({msgtype}): {exc}") from exc
         self._conns[topic] = conn
         self._types[topic] = msgtype
-        self.counts[topic] = 0
+        self._counts[topic] = 0
 
     def write(self, topic: str, t_ns: int, msg: Any) -> None:
         """Serialize ``msg`` (a rosbags or rclpy message) and write it at ``t_ns``."""
@@ -146,9 +156,8 @@ class BagWriter:
         conn = self._conns.get(topic)
         if conn is None:
             raise BagError(f"{self.path}: topic {topic} was not declared")
-        storage = w.storage
         if self._puts_are_mcap:
-            put = self._mcap_channel(w, storage, conn, topic)
+            put = self._mcap_queue(w).single(conn.id, topic)
         else:
             put = self._plain_channel(w, conn, topic)
         self._puts[topic] = put
@@ -160,9 +169,8 @@ class BagWriter:
         ``channel`` call per message, for less work per message (a cycle's outputs)."""
         singles = [self.channel(t) for t in topics]
         w = self._require_open()
-        storage = w.storage
         if self._puts_are_mcap:
-            return self._mcap_channels(w, storage, list(topics), singles)
+            return self._mcap_queue(w).multi([self._conns[t].id for t in topics], topics)
 
         def put(t_ns: int, indices: Sequence[int], datas: Sequence[bytes]) -> None:
             for i, data in zip(indices, datas, strict=True):
@@ -170,59 +178,17 @@ class BagWriter:
 
         return put
 
+    def _mcap_queue(self, w: Writer) -> McapQueue:
+        if self._queue is None:
+            self._install_chunk_closer(w.storage)
+            self._queue = McapQueue(w, self._counts, str(self.path), lambda: self.is_open)
+        return self._queue
+
     @staticmethod
     def _install_chunk_closer(storage: Any) -> None:
         if not getattr(storage, "_wpm_fast_close", False):
             storage.close_chunk = lambda: _close_mcap_chunk(storage)
             storage._wpm_fast_close = True
-
-    def _mcap_channels(self, w: Writer, storage: Any, topics: list[str],
-                       singles: list[ChannelWriter]) -> MultiWriter:
-        cids = [self._conns[t].id for t in topics]
-        self._install_chunk_closer(storage)
-        counts, bag_counts, stats = self.counts, w.counts, storage.channel_stats
-        pack = _MCAP_MESSAGE.pack
-
-        def put(t_ns: int, indices: Sequence[int], datas: Sequence[bytes]) -> None:
-            chunk = storage.chunk
-            bio = chunk.bio
-            start = bio.tell()
-            # 31 bytes per record: opcode, record length, channel, sequence, two times
-            size = 31 * len(datas) + sum(map(len, datas))
-            if (self._writer is None or start + size > _MCAP_CHUNK_BYTES
-                    or len(indices) != len(datas)):
-                # the rare batch that closes the chunk (or a closed bag): one by one, so the
-                # chunk ends where rosbags would end it
-                for i, data in zip(indices, datas, strict=True):
-                    singles[i](t_ns, data)
-                return
-            if t_ns < w.min_timestamp:
-                w.min_timestamp = t_ns
-            if t_ns > w.max_timestamp:
-                w.max_timestamp = t_ns
-            if t_ns < storage.message_start_time:
-                storage.message_start_time = t_ns
-            if t_ns > storage.message_end_time:
-                storage.message_end_time = t_ns
-            if t_ns < chunk.message_start_time:
-                chunk.message_start_time = t_ns
-            if t_ns > chunk.message_end_time:
-                chunk.message_end_time = t_ns
-            msgs = chunk.msgs
-            parts = []
-            offset = start
-            for i, data in zip(indices, datas, strict=True):
-                cid = cids[i]
-                msgs[cid].append((t_ns, offset))
-                parts.append(pack(0x05, 22 + len(data), cid, 0, t_ns, t_ns))
-                parts.append(data)
-                offset += 31 + len(data)
-                stats[cid] += 1
-                bag_counts[cid] += 1
-                counts[topics[i]] += 1
-            bio.write(b"".join(parts))
-
-        return put
 
     @property
     def _puts_are_mcap(self) -> bool:
@@ -249,46 +215,6 @@ class BagWriter:
 
         return put
 
-    def _mcap_channel(self, w: Writer, storage: Any, conn: Connection,
-                      topic: str) -> ChannelWriter:
-        """What ``Writer.write`` → ``McapWriter.write`` do for one message, minus the
-        per-call lookups (rosbags 0.11.9 internals; test_replay_io checks the bytes)."""
-        cid = conn.id
-        self._install_chunk_closer(storage)
-        counts, bag_counts, stats = self.counts, w.counts, storage.channel_stats
-        pack = _MCAP_MESSAGE.pack
-
-        def put(t_ns: int, data: bytes) -> None:
-            if self._writer is None:
-                raise BagError(f"{self.path}: bag is not open for writing")
-            chunk = storage.chunk  # replaced by close_chunk()
-            if t_ns < w.min_timestamp:
-                w.min_timestamp = t_ns
-            if t_ns > w.max_timestamp:
-                w.max_timestamp = t_ns
-            if t_ns < storage.message_start_time:
-                storage.message_start_time = t_ns
-            if t_ns > storage.message_end_time:
-                storage.message_end_time = t_ns
-            if t_ns < chunk.message_start_time:
-                chunk.message_start_time = t_ns
-            if t_ns > chunk.message_end_time:
-                chunk.message_end_time = t_ns
-            bio = chunk.bio
-            chunk.msgs[cid].append((t_ns, bio.tell()))
-            bio.write(pack(0x05, 22 + len(data), cid, 0, t_ns, t_ns))
-            bio.write(data)
-            stats[cid] += 1
-            bag_counts[cid] += 1
-            counts[topic] += 1
-            if bio.tell() > _MCAP_CHUNK_BYTES:
-                try:
-                    storage.close_chunk()
-                except Exception as exc:  # OSError (disk full)
-                    raise BagError(f"{self.path}: cannot write to {topic}: {exc}") from exc
-
-        return put
-
     def _commit(self) -> None:
         # rosbags keeps one sqlite3 transaction for the whole bag; commit it in pieces.
         storage = getattr(self._writer, "storage", None)
@@ -299,14 +225,23 @@ class BagWriter:
 
     def close(self) -> None:
         """Write the index and metadata.yaml.  Safe to call twice and after a failure."""
-        w, self._writer = self._writer, None
+        w = self._writer
         if w is None or self._closed:
+            self._writer = None
             return
+        failed: BagError | None = None
+        try:
+            self._sync_counts()  # the queued messages
+        except BagError as exc:
+            failed = exc  # still finish the bag with what it has
+        self._writer = None
         self._closed = True
         try:
             w.close()
         except Exception as exc:
             raise BagError(f"{self.path}: cannot finish the bag: {exc}") from exc
+        if failed is not None:
+            raise failed
 
     def _require_open(self) -> Writer:
         if self._writer is None:

@@ -8,14 +8,13 @@ CAN frames) into these; the replay engine only sees them, so it imports nothing 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from ..core.types import Demand
 from ..core.vehicle import FloatArray
 
 
-@dataclass(frozen=True)
-class WheelSample:
+class WheelSample(NamedTuple):
     """Wheel speeds (rad/s) and measured torques (N·m) in the vehicle's wheel order; NaN for
     a wheel this sample does not carry (a CAN frame may carry only some wheels)."""
 
@@ -25,8 +24,7 @@ class WheelSample:
     stamp_s: float | None = None
 
 
-@dataclass(frozen=True)
-class ImuSample:
+class ImuSample(NamedTuple):
     """Body-frame (FLU) specific force, m/s², and angular rate, rad/s; None = not provided."""
 
     t_s: float
@@ -35,8 +33,7 @@ class ImuSample:
     stamp_s: float | None = None
 
 
-@dataclass(frozen=True)
-class GroundSpeedSample:
+class GroundSpeedSample(NamedTuple):
     """An independent forward ground speed (odometry, GNSS, the vehicle's speed signal), m/s."""
 
     t_s: float
@@ -44,8 +41,7 @@ class GroundSpeedSample:
     stamp_s: float | None = None
 
 
-@dataclass(frozen=True)
-class DemandSample:
+class DemandSample(NamedTuple):
     """A recorded demand (acceleration or force), received at ``t_s``."""
 
     t_s: float

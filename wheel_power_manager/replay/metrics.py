@@ -21,6 +21,9 @@ MOBILITY_MARGIN = 0.1
 SLIP_EVENT = 0.2
 #: events kept in a report; more are only counted
 MAX_EVENTS = 200
+_OPTIMAL = AllocationStatus.OPTIMAL
+_SATURATED = AllocationStatus.SATURATED
+_FALLBACK = AllocationStatus.FALLBACK
 
 
 @dataclass(frozen=True)
@@ -102,12 +105,14 @@ class EnergyMeter:
             status: AllocationStatus | None = None, safe_state: bool = False,
             unmet_force_n: float = 0.0) -> None:
         a, c = self._acc, self._counts
-        source = b.engine_w if self._electric else max(b.engine_w, 0.0)
+        engine_w = b.engine_w
+        source = engine_w if self._electric else max(engine_w, 0.0)
         a[0] += dt_s
         a[1] += dt_s * abs(speed_mps)
         a[2] += dt_s * source
-        if b.wheel_input_w > 0.0:  # traction phase
-            a[3] += dt_s * b.wheel_input_w
+        wheel_input_w = b.wheel_input_w
+        if wheel_input_w > 0.0:  # traction phase
+            a[3] += dt_s * wheel_input_w
             a[4] += dt_s * b.output_w
             a[5] += dt_s * b.slip_loss_w
             a[6] += dt_s * b.driveline_loss_w
@@ -115,10 +120,11 @@ class EnergyMeter:
         if math.isfinite(unmet_force_n):
             a[8] += dt_s * abs(unmet_force_n * speed_mps)
         c[0] += 1
-        if status == AllocationStatus.SATURATED:
-            c[1] += 1
-        elif status == AllocationStatus.FALLBACK:
-            c[2] += 1
+        if status is not None and status is not _OPTIMAL:
+            if status == _SATURATED:
+                c[1] += 1
+            elif status == _FALLBACK:
+                c[2] += 1
         if safe_state:
             c[3] += 1
 

@@ -237,6 +237,9 @@ class SeriesBuffer:
 class CycleLog:
     """Per-cycle sink: streams ``cycles.csv`` and keeps the decimated plot series."""
 
+    #: cycles.csv rows buffered before a write (bounded memory, ~40 kB)
+    CHUNK = 256
+
     def __init__(self, vehicle: VehicleParams, strategies: Sequence[str],
                  csv_path: Path | None = None) -> None:
         self.vehicle = vehicle
@@ -244,6 +247,8 @@ class CycleLog:
         self.names = list(vehicle.wheel_names)
         n = vehicle.n_wheels
         self._fh: IO[str] | None = None
+        #: formatted rows not written yet (written in chunks: one write per CHUNK rows)
+        self._rows: list[str] = []
         self._cum_m = 0.0
         self._cum_j = [0.0] * (len(self.strategies) + 1)
         self._fuel = vehicle.energy.kind == "fuel"
@@ -268,44 +273,66 @@ class CycleLog:
         out = rec.primary
         est = out.estimate
         dt = rec.dt_s
+        t_s = rec.t_s
         if self.t0 is None:
-            self.t0 = rec.t_s
+            self.t0 = t_s
         outputs = rec.outputs
-        engine = [outputs[s].balance.engine_w if s in outputs else math.nan
-                  for s in self.strategies]
-        engine.append(rec.recorded.engine_w if rec.recorded is not None else math.nan)
-        self._cum_m += abs(est.speed_mps) * dt
+        nan = math.nan
+        recorded = rec.recorded
+        speed = est.speed_mps
+        self._cum_m += abs(speed) * dt
         cum = self._cum_j
-        for i, p in enumerate(engine):
-            if math.isfinite(p):
-                cum[i] += dt * (max(p, 0.0) if self._fuel else p)
-        if rec.demand is not None:
+        fuel = self._fuel
+        isfinite = math.isfinite
+        engine: list[float] = []
+        i = 0
+        for s in self.strategies:
+            o = outputs.get(s)
+            p = o.balance.engine_w if o is not None else nan
+            engine.append(p)
+            if isfinite(p):
+                cum[i] += dt * (max(p, 0.0) if fuel else p)
+            i += 1
+        p = recorded.engine_w if recorded is not None else nan
+        engine.append(p)
+        if isfinite(p):
+            cum[i] += dt * (max(p, 0.0) if fuel else p)
+        demand_in = rec.demand
+        if demand_in is not None:
             # A demand holds until the next one (demands come at their own rate).
-            self._demand = (rec.demand.accel_x_mps2 if rec.demand.force_n is None
-                            else math.nan)
+            self._demand = (demand_in.accel_x_mps2 if demand_in.force_n is None else nan)
         demand = self._demand
-        torque = out.command.torque_nm
+        mob = out.mobility
+        torque = out.command.torque_nm.tolist()
+        slip = est.slip.tolist()
         row = self.series.slot()
         if row is not None:
-            n = self._n
-            row[:6] = (rec.t_s - self.t0, est.speed_mps, demand, out.mobility.p_x,
-                       out.mobility.p_mu, self._cum_m)
-            row[6:6 + n] = torque
-            row[6 + n:6 + 2 * n] = est.slip
-            row[6 + 2 * n:] = cum
+            # one assignment of the whole row (float64 of Python floats: exact)
+            row[:] = [t_s - self.t0, speed, demand, mob.p_x, mob.p_mu, self._cum_m,
+                      *torque, *slip, *cum]
         if self._fh is not None:
             # one %-format for the whole row: what csv.writer wrote, at a fraction of the
             # cost (numbers and status names never need quoting)
-            self._fh.write(self._row_format % (
-                rec.t_s, est.speed_mps, demand, out.traction.total_force_n,
-                out.allocation.status, out.command.safe_state, out.mobility.p_x,
-                out.mobility.p_mu, out.consumption_per_km, *torque.tolist(),
-                *est.slip.tolist(), *engine))
+            rows = self._rows
+            rows.append(self._row_format % (
+                t_s, speed, demand, out.traction.total_force_n, out.allocation.status,
+                out.command.safe_state, mob.p_x, mob.p_mu, out.consumption_per_km,
+                *torque, *slip, *engine))
+            if len(rows) >= self.CHUNK:
+                self._flush()
+
+    def _flush(self) -> None:
+        if self._fh is not None and self._rows:
+            self._fh.write("".join(self._rows))
+        self._rows.clear()
 
     def close(self) -> None:
         if self._fh is not None:
-            self._fh.close()
-            self._fh = None
+            try:
+                self._flush()
+            finally:
+                self._fh.close()
+                self._fh = None
 
 
 # --------------------------------------------------------------------------- plots

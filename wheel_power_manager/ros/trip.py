@@ -44,56 +44,79 @@ class TripMonitor:
         self.reset()
 
     def reset(self) -> None:
-        self._last: PowerSample | None = None
+        # The previous sample (the rectangle rule integrates it) and the latest one, as
+        # plain floats: the replay feeds every cycle through :meth:`add` without building a
+        # PowerSample.
+        self._has_last = False
+        self._last_t = self._last_v = self._last_engine = self._last_input = 0.0
+        self._last_output = self._last_slip = self._last_driveline = 0.0
+        self._latest: tuple[float, ...] | None = None
         self.duration_s = 0.0
         self.distance_m = 0.0
-        self._e = {"engine": 0.0, "input": 0.0, "output": 0.0, "slip": 0.0, "driveline": 0.0}
+        self._e_engine = self._e_input = self._e_output = 0.0
+        self._e_slip = self._e_driveline = 0.0
         self.min_p_x = math.inf
         self.min_p_mu = math.inf
-        self.latest: PowerSample | None = None
+
+    @property
+    def latest(self) -> PowerSample | None:
+        """The latest finite sample."""
+        return None if self._latest is None else PowerSample(*self._latest)
 
     def update(self, s: PowerSample) -> None:
-        vals = (s.speed_mps, s.engine_w, s.wheel_input_w, s.output_w, s.slip_loss_w,
-                s.driveline_loss_w)
-        if not all(math.isfinite(v) for v in vals):
+        self.add(s.t_s, s.speed_mps, s.engine_w, s.wheel_input_w, s.output_w, s.slip_loss_w,
+                 s.driveline_loss_w, s.p_x, s.p_mu)
+
+    def add(self, t_s: float, speed_mps: float, engine_w: float, wheel_input_w: float,
+            output_w: float, slip_loss_w: float, driveline_loss_w: float, p_x: float,
+            p_mu: float) -> None:
+        """:meth:`update` with the sample's fields as arguments."""
+        isf = math.isfinite
+        if not (isf(speed_mps) and isf(engine_w) and isf(wheel_input_w) and isf(output_w)
+                and isf(slip_loss_w) and isf(driveline_loss_w)):
             return  # a non-finite sample would poison the whole trip
-        last = self._last
-        if last is not None:
-            dt = s.t_s - last.t_s
+        has_last = self._has_last
+        if has_last:
+            dt = t_s - self._last_t
             if 0.0 < dt <= self.max_gap_s:
                 self.duration_s += dt
-                self.distance_m += abs(last.speed_mps) * dt
-                for key, p in (("engine", last.engine_w), ("input", last.wheel_input_w),
-                               ("output", last.output_w), ("slip", last.slip_loss_w),
-                               ("driveline", last.driveline_loss_w)):
-                    self._e[key] += p * dt
-        if math.isfinite(s.p_x):
-            self.min_p_x = min(self.min_p_x, s.p_x)
-        if math.isfinite(s.p_mu):
-            self.min_p_mu = min(self.min_p_mu, s.p_mu)
-        if last is None or s.t_s > last.t_s:
-            self._last = s
-        self.latest = s
+                self.distance_m += abs(self._last_v) * dt
+                self._e_engine += self._last_engine * dt
+                self._e_input += self._last_input * dt
+                self._e_output += self._last_output * dt
+                self._e_slip += self._last_slip * dt
+                self._e_driveline += self._last_driveline * dt
+        if isf(p_x) and p_x < self.min_p_x:
+            self.min_p_x = p_x
+        if isf(p_mu) and p_mu < self.min_p_mu:
+            self.min_p_mu = p_mu
+        if not has_last or t_s > self._last_t:
+            self._has_last = True
+            self._last_t, self._last_v, self._last_engine = t_s, speed_mps, engine_w
+            self._last_input, self._last_output = wheel_input_w, output_w
+            self._last_slip, self._last_driveline = slip_loss_w, driveline_loss_w
+        self._latest = (t_s, speed_mps, engine_w, wheel_input_w, output_w, slip_loss_w,
+                        driveline_loss_w, p_x, p_mu)
 
     @property
     def consumption_per_km(self) -> float:
         """Trip fuel g/km or energy Wh/km (NaN before any distance)."""
         if self.distance_m < 1e-3 or self.duration_s <= 0.0:
             return math.nan
-        return consumption_per_km(self._e["engine"] / self.duration_s,
+        return consumption_per_km(self._e_engine / self.duration_s,
                                   self.distance_m / self.duration_s, self.energy)
 
     @property
     def running_gear_efficiency(self) -> float:
         """Useful output energy over wheel input energy (NaN before any input)."""
-        return self._e["output"] / self._e["input"] if self._e["input"] > 1.0 else math.nan
+        return self._e_output / self._e_input if self._e_input > 1.0 else math.nan
 
     def values(self) -> tuple[float, ...]:
         """In TRIP_FIELDS order."""
         wh = 1.0 / 3600.0
-        return (self.duration_s, self.distance_m, self._e["engine"] * wh,
-                self._e["input"] * wh, self._e["output"] * wh, self._e["slip"] * wh,
-                self._e["driveline"] * wh, self.consumption_per_km,
+        return (self.duration_s, self.distance_m, self._e_engine * wh,
+                self._e_input * wh, self._e_output * wh, self._e_slip * wh,
+                self._e_driveline * wh, self.consumption_per_km,
                 self.running_gear_efficiency,
                 self.min_p_x if math.isfinite(self.min_p_x) else math.nan,
                 self.min_p_mu if math.isfinite(self.min_p_mu) else math.nan)
@@ -118,10 +141,10 @@ class TripMonitor:
         return (("trip", OK), ("mobility", self._mobility()[0]))
 
     def _mobility(self) -> tuple[int, str]:
-        s = self.latest
+        s = self._latest
         if s is None:
             return OK, "no data yet"
-        margin = min(s.p_x, s.p_mu)
+        margin = min(s[7], s[8])
         if not math.isfinite(margin) or margin < 0.0:
             return ERROR, "cannot move: demand resistance beyond traction capacity"
         if margin < self.mobility_warn:
