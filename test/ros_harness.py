@@ -31,6 +31,7 @@ from std_msgs.msg import Float64MultiArray
 from wheel_power_manager.ros import topics
 from wheel_power_manager.ros.executor import ControlExecutor
 from wheel_power_manager.ros.qos import command_qos, demand_qos, diagnostics_qos, sensor_qos
+from wheel_power_manager.ros.runtime import freeze_heap
 
 #: Fast DDS domain ids must stay below 233; 1..200 from the pid
 DOMAIN_ID = 1 + os.getpid() % 200
@@ -192,6 +193,10 @@ class RosHarness:
         self.nodes: list[Node] = []
         self._thread = threading.Thread(target=self._spin, name="ros-test-executor",
                                         daemon=True)
+        # A full collection of the test process's heap (250 000 objects after a few test
+        # modules, ~110 ms) would stop the probe's thread long enough for best-effort samples
+        # to overflow its queue; the nodes' processes do the same (runtime.freeze_heap).
+        freeze_heap()
         self._thread.start()
 
     def _spin(self) -> None:

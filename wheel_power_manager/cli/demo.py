@@ -91,7 +91,7 @@ def _real_time_run(scenario: Any, duration: float, out: Path, storage: str
     from ..ros.composed import build_suite
     from ..ros.demo_plant import DemoPlant
     from ..ros.recorder import BagRecorder
-    from ..ros.runtime import make_executor
+    from ..ros.runtime import freeze_heap, make_executor
 
     context = Context()
     rclpy.init(context=context, args=[])
@@ -134,6 +134,7 @@ def _real_time_run(scenario: Any, duration: float, out: Path, storage: str
             time.sleep(0.02)
         print(f"wpm demo: {scenario.name}, {duration:.0f} s in real time, "
               f"{scenario.vehicle.name} on CAN virtual:{channel}", flush=True)
+        freeze_heap()
         plant.start()
         _status_loop(plant, suite, duration)
     finally:

@@ -29,7 +29,7 @@ from ..errors import BagError
 from ..ros import topics
 from ..ros.outputs import RateGate
 from ..ros.recorder import SUITE_TOPICS, BagRecorder
-from ..ros.runtime import make_executor
+from ..ros.runtime import freeze_heap, make_executor
 from .bag_reader import BagReader, BagTopic
 from .bag_replay import ReplayOptions
 
@@ -223,6 +223,7 @@ def play(opts: ReplayOptions, *, rate: float, loop_forever: bool = False,
                   file=sys.stderr)
             start = reader.start_ns + round(opts.start_s * 1e9)
             stop = None if opts.duration_s is None else start + round(opts.duration_s * 1e9)
+            freeze_heap()  # no full collection pausing the pacing
             try:
                 res = player.play(start, stop, None if loop_forever else opts.loops)
             except KeyboardInterrupt:

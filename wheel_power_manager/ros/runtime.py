@@ -4,6 +4,7 @@ autostart, and the spin/shutdown pattern (zero torque on the way down is each no
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
@@ -57,6 +58,18 @@ def autostart(node: ManagedNode) -> bool:
     return bool(node.trigger_activate() == TransitionCallbackReturn.SUCCESS)
 
 
+def freeze_heap() -> None:
+    """Exclude everything alive now from the cyclic garbage collector's future passes.
+
+    After start-up a node process holds ~180 000 long-lived objects (numba, rclpy, the
+    typestores); a full collection walks them all, ~60 ms here, and can start in any cycle:
+    a stall of several control periods that trips the stale-input checks downstream.  What
+    a cycle allocates is freed by reference counting, so later collections only walk the
+    objects made after this call."""
+    gc.collect()
+    gc.freeze()
+
+
 def make_executor(context: Context | None = None) -> Executor:
     """The suite's executor: a :class:`ControlExecutor`, or rclpy's own
     SingleThreadedExecutor when ``WPM_EXECUTOR=rclpy`` is in the environment (ControlExecutor
@@ -82,6 +95,7 @@ def spin_until_shutdown(nodes: Sequence[Node], start: Callable[[], bool] | None 
         if start is not None and not start():
             rc = 1
         else:
+            freeze_heap()
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
