@@ -158,13 +158,20 @@ class ControlLoop:
 
     def publish_diagnostics(self, t_s: float, out: CycleOutput | None = None,
                             force: bool = False) -> None:
-        diags = list(out.diagnostics) if out is not None else []
-        if force or self.inputs.has_recent_rejections() or self.publishers.diagnostics.rate.due(
-                t_s):
-            diags += self.inputs.diagnostics()
-            force = True
-        diags += self.extra_diagnostics()
-        self.publishers.diagnostics.publish(t_s, diags, force=force)
+        pub = self.publishers.diagnostics
+        extra = self.extra_diagnostics()
+        if force or self.inputs.has_recent_rejections() or pub.rate.due(t_s):
+            inputs = self.inputs.diagnostics()
+        else:
+            # Most cycles publish nothing: only the levels are compared (the pipeline's
+            # messages are formatted when read), and a message goes out if one changed.
+            levels = [*(out.diagnostic_levels if out is not None else ()),
+                      *((d.name, int(d.level)) for d in extra)]
+            if not pub.due(t_s, levels):
+                return
+            inputs = []
+        diags = [*(out.diagnostics if out is not None else ()), *inputs, *extra]
+        pub.publish(t_s, diags, force=True)
 
     # -- e-stop ------------------------------------------------------------------------------
     def set_emergency_stop(self, active: bool, reason: str) -> None:
