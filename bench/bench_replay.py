@@ -10,7 +10,8 @@
    inputs that arrived, the pipeline, recording the outputs), for the full replay and for
    the pipeline alone (no output bag, no comparison strategy); the process CPU time per
    cycle, which is what the ratio would be on a core of its own (the machine is shared),
-   split into ``Pipeline.step`` and the replay's own work, overall and in the steady state
+   split into the pipeline (``Pipeline.step`` and ``Pipeline.supply_estimate``) and the
+   replay's own work, overall and in the steady state
    (from the second cycle on, without the start-up).
 2. Memory over an hour-long bag: RSS at the start, the middle and the end of the replay
    (the report keeps sums and a bounded plot series; the output bag streams to disk).
@@ -59,16 +60,18 @@ def make_bag(out: Path, name: str, duration_s: float) -> Path:
 
 
 class StepClock:
-    """Process CPU time spent inside ``Pipeline.step`` (every strategy's pipeline): the rest
-    of a replay's CPU time is the replay's own work (decoding, bookkeeping, recording)."""
+    """Process CPU time spent inside the pipeline (``Pipeline.step`` and
+    ``Pipeline.supply_estimate``, every strategy's pipeline): the rest of a replay's CPU
+    time is the replay's own work (decoding, bookkeeping, recording)."""
+
+    #: the pipeline's methods the replay calls per cycle (pipeline code, not the replay's)
+    METHODS = ("step", "supply_estimate")
 
     def __init__(self) -> None:
         self.cpu_s = 0.0
-        self._orig = Pipeline.step
+        self._orig = {name: getattr(Pipeline, name) for name in self.METHODS}
 
-    def __enter__(self) -> StepClock:
-        orig = self._orig
-
+    def _timed(self, orig: Any) -> Any:
         def timed(pipe: Pipeline, *args: Any) -> Any:
             t = time.process_time()
             try:
@@ -76,11 +79,16 @@ class StepClock:
             finally:
                 self.cpu_s += time.process_time() - t
 
-        Pipeline.step = timed  # type: ignore[method-assign,assignment]
+        return timed
+
+    def __enter__(self) -> StepClock:
+        for name, orig in self._orig.items():
+            setattr(Pipeline, name, self._timed(orig))
         return self
 
     def __exit__(self, *exc: object) -> None:
-        Pipeline.step = self._orig  # type: ignore[method-assign]
+        for name, orig in self._orig.items():
+            setattr(Pipeline, name, orig)
 
 
 class CycleTimer:
@@ -119,10 +127,16 @@ def throughput(bag: Path, out: Path, label: str, duration_s: float, **kw: Any) -
     with StepClock() as steps:
         timer = CycleTimer(steps=steps)
         t = time.perf_counter()
-        cpu = time.process_time()
+        cpu_start = time.process_time()
         run = run_replay(opts, observer=timer)
         wall = time.perf_counter() - t
-        cpu = time.process_time() - cpu
+        cpu_end = time.process_time()
+        cpu = cpu_end - cpu_start
+    # CPU outside the steady state: up to the end of the first cycle (options, bags opened,
+    # pipelines and writer set up, the first cycle's reference path) and after the last
+    # cycle (finishing the engine, closing the output bag, the report files)
+    start_up = timer.first_cpu - cpu_start
+    shut_down = cpu_end - timer.last_cpu
     us = np.array(timer.dts) * 1e6
     cycles = run.report.cycles
     per = 1e6 / cycles
@@ -130,13 +144,16 @@ def throughput(bag: Path, out: Path, label: str, duration_s: float, **kw: Any) -
           f"time | per cycle p50 {np.percentile(us, 50):6.0f} us p99 "
           f"{np.percentile(us, 99):7.0f} us max {us.max():8.0f} us | CPU {cpu * per:5.0f}"
           f" us/cycle = {run.report.duration_s / cpu:4.1f}x real time on a free core; "
-          f"Pipeline.step {steps.cpu_s * per:5.0f} us, replay's own {(cpu - steps.cpu_s) * per:4.0f}"
+          f"pipeline {steps.cpu_s * per:5.0f} us, replay's own {(cpu - steps.cpu_s) * per:4.0f}"
           f" us/cycle")
     k = max(timer.n - 1, 1)
     cpu_ss = (timer.last_cpu - timer.first_cpu) / k * 1e6
     step_ss = (timer.last_step - timer.first_step) / k * 1e6
     print(f"{'':<34} steady state (cycle 2 to {timer.n}): CPU {cpu_ss:5.0f} us/cycle, "
-          f"Pipeline.step {step_ss:5.0f} us, replay's own {cpu_ss - step_ss:4.0f} us/cycle")
+          f"pipeline {step_ss:5.0f} us, replay's own {cpu_ss - step_ss:4.0f} us/cycle")
+    print(f"{'':<34} start-up (to the end of cycle 1) {start_up * 1e3:5.0f} ms CPU, "
+          f"shut-down (after the last cycle) {shut_down * 1e3:5.0f} ms CPU, together "
+          f"{(start_up + shut_down) * per:4.0f} us/cycle")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -134,7 +134,8 @@ def run_replay(opts: ReplayOptions,
                                       closed_loop=False,
                                       allocator=deterministic_allocator_settings()))
         log = CycleLog(vehicle, settings.strategies,
-                       out / "report" / "cycles.csv" if out is not None else None)
+                       out / "report" / "cycles.csv" if out is not None else None,
+                       keep_series=opts.plots)
         writer = None
         if out is not None and (opts.record_inputs or opts.record_outputs):
             writer = BagWriter(out / "bag", storage=opts.storage, typestore=reader.typestore,

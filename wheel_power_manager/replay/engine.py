@@ -27,7 +27,7 @@ import numpy as np
 
 from ..core.efficiency import PowerBalance
 from ..core.terrain import TerrainSpec
-from ..core.types import AllocationStatus, Demand, Estimate, SensorFrame
+from ..core.types import AllocationStatus, Demand, Estimate, SensorFrame, new_record
 from ..core.vehicle import VehicleParams
 from ..errors import InputError, WpmError
 from ..pipeline import CycleOutput, Pipeline, PipelineSettings
@@ -223,7 +223,11 @@ class ReplayEngine:
         if prev is not None and math.isfinite(prev.estimate.accel_mps2):
             a = self.period_s / (self.settings.motion_tau_s + self.period_s)
             self._motion_accel += a * (prev.estimate.accel_mps2 - self._motion_accel)
-        return Demand(t_s=t_s, accel_x_mps2=self._motion_accel)
+        # Demand(t_s=t_s, accel_x_mps2=...) without its generated __init__ (the same record:
+        # test_replay_records)
+        return new_record(Demand, {"t_s": t_s, "accel_x_mps2": self._motion_accel,
+                                   "yaw_accel_radps2": 0.0, "force_n": None,
+                                   "yaw_moment_nm": None})
 
     def _cycle(self, t_s: float) -> None:
         frame = self.frames.take()

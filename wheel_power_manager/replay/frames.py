@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.types import SensorFrame
+from ..core.types import SensorFrame, new_record
 from ..core.vehicle import FloatArray
 from .events import GroundSpeedSample, ImuSample, WheelSample
 from .kernels import merge_wheels
@@ -57,9 +57,13 @@ class FrameAssembler:
         """The frame of everything received since the last call, or None if nothing came."""
         if not self._fresh or self._t_s is None:
             return None
-        frame = SensorFrame(t_s=self._t_s, wheel_speed_radps=self._speed,
-                            wheel_torque_nm=self._torque, accel_mps2=self._accel,
-                            gyro_radps=self._gyro, ground_speed_mps=self._ground)
+        # SensorFrame(...) without its generated __init__ (the same record:
+        # test_replay_records)
+        frame = new_record(SensorFrame, {
+            "t_s": self._t_s, "wheel_speed_radps": self._speed,
+            "wheel_torque_nm": self._torque, "accel_mps2": self._accel,
+            "gyro_radps": self._gyro, "ground_speed_mps": self._ground,
+            "suspension_deflection_m": None})
         self._speed = self._nan.copy()
         self._torque = self._nan.copy()
         self._accel = self._gyro = None

@@ -241,7 +241,7 @@ class CycleLog:
     CHUNK = 256
 
     def __init__(self, vehicle: VehicleParams, strategies: Sequence[str],
-                 csv_path: Path | None = None) -> None:
+                 csv_path: Path | None = None, *, keep_series: bool = True) -> None:
         self.vehicle = vehicle
         self.strategies = list(strategies)
         self.names = list(vehicle.wheel_names)
@@ -260,6 +260,8 @@ class CycleLog:
         self._demand = math.nan
         # t, speed, demand accel, p_x, p_mu, distance, torque[n], slip[n], energy[k + 1]
         self.series = SeriesBuffer(6 + 2 * n + len(self.strategies) + 1)
+        #: False: no plots will be made, so the series (and its sums) are not kept
+        self.keep_series = keep_series
         if csv_path is not None:
             csv_path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = csv_path.open("w", newline="")
@@ -280,23 +282,18 @@ class CycleLog:
         nan = math.nan
         recorded = rec.recorded
         speed = est.speed_mps
-        self._cum_m += abs(speed) * dt
+        engine = [o.balance.engine_w if (o := outputs.get(s)) is not None else nan
+                  for s in self.strategies]
+        engine.append(recorded.engine_w if recorded is not None else nan)
+        keep = self.keep_series
         cum = self._cum_j
-        fuel = self._fuel
-        isfinite = math.isfinite
-        engine: list[float] = []
-        i = 0
-        for s in self.strategies:
-            o = outputs.get(s)
-            p = o.balance.engine_w if o is not None else nan
-            engine.append(p)
-            if isfinite(p):
-                cum[i] += dt * (max(p, 0.0) if fuel else p)
-            i += 1
-        p = recorded.engine_w if recorded is not None else nan
-        engine.append(p)
-        if isfinite(p):
-            cum[i] += dt * (max(p, 0.0) if fuel else p)
+        if keep:
+            self._cum_m += abs(speed) * dt
+            fuel = self._fuel
+            isfinite = math.isfinite
+            for i, p in enumerate(engine):
+                if isfinite(p):
+                    cum[i] += dt * (max(p, 0.0) if fuel else p)
         demand_in = rec.demand
         if demand_in is not None:
             # A demand holds until the next one (demands come at their own rate).
@@ -305,7 +302,7 @@ class CycleLog:
         mob = out.mobility
         torque = out.command.torque_nm.tolist()
         slip = est.slip.tolist()
-        row = self.series.slot()
+        row = self.series.slot() if keep else None
         if row is not None:
             # one assignment of the whole row (float64 of Python floats: exact)
             row[:] = [t_s - self.t0, speed, demand, mob.p_x, mob.p_mu, self._cum_m,
