@@ -13,6 +13,7 @@ import pytest
 from wheel_power_manager.allocation import make_allocator
 from wheel_power_manager.allocation.baselines import _Baseline
 from wheel_power_manager.allocation.qp import OptimalAllocator
+from wheel_power_manager.allocation.sqp_kernels import after_qp, prepare_qp
 from wheel_power_manager.core.types import AllocationProblem, AllocationResult
 from wheel_power_manager.errors import InputError
 
@@ -156,3 +157,59 @@ def test_optimal_fused_call_declines_without_touching_the_state() -> None:
         else:  # it staged (a harmless odd value): the setup ran, the state moved on
             before = state()
     assert n_declined > 100
+
+
+def _separate_prepare_and_start(model: Any, f0: Any, bnd: Any, f_ref: float, y_ref: float,
+                                demand: float, has_yaw: bool, yaw_moment: float,
+                                yaw_weight: float, structured: bool, px: Any, q: Any,
+                                lower: Any, upper: Any, yhat: Any, x0: Any, y0: Any,
+                                try_start: bool, f1: Any, m1: Any, con: Any, tol_far: float,
+                                bparts: Any, has_power: bool, has_rate: bool, scratch: Any,
+                                bnd_next: Any) -> tuple[float, ...]:
+    """The SQP pass's start as it was: prepare_qp, then after_qp as a separate call."""
+    target, started = prepare_qp(model, f0, bnd, f_ref, y_ref, demand, has_yaw, yaw_moment,
+                                 yaw_weight, structured, px, q, lower, upper, yhat, x0, y0)
+    calls["start"] += 1
+    if not (started > 0.0 and try_start):
+        return target, started, np.nan, np.nan, np.nan, np.nan
+    calls["after"] += 1
+    return (target, started, *after_qp(x0, True, f0, f1, model, m1, con, bnd, target, f_ref,
+                                       tol_far, px, bparts, has_power, has_rate, demand,
+                                       scratch, bnd_next))
+
+
+calls = {"start": 0, "after": 0}
+
+
+@pytest.mark.parametrize("structured", [True, False])
+def test_fused_prepare_and_start_equals_the_separate_kernels(
+        structured: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    from wheel_power_manager.allocation import qp as qp_module
+    from wheel_power_manager.allocation.fused_kernels import prepare_and_start
+    from wheel_power_manager.allocation.settings import AllocatorSettings
+
+    rng = np.random.default_rng(47)
+    cfg = AllocatorSettings(structured_start=structured)
+    fused, separate = OptimalAllocator(N, cfg), OptimalAllocator(N, cfg)
+    calls.update(start=0, after=0)
+    prob = _problem(rng)
+    for k in range(300):
+        if k % 25 == 0:
+            prob = _problem(rng, rate=bool(k % 2), yaw=bool(k % 3))
+        prob = dataclasses.replace(prob, required_force_n=prob.required_force_n
+                                   + float(rng.normal(0.0, 300.0)))
+        this = _odd(rng, prob) if k % 11 == 5 else prob
+        monkeypatch.setattr(qp_module, "prepare_and_start", prepare_and_start)
+        a = _outcome(fused.allocate, this)
+        monkeypatch.setattr(qp_module, "prepare_and_start", _separate_prepare_and_start)
+        b = _outcome(separate.allocate, this)
+        if isinstance(a, str) or isinstance(b, str):
+            assert a == b
+        else:
+            _same_result(a, b)
+        assert fused._warm == separate._warm
+        assert np.array_equal(fused._last_f, separate._last_f)
+        assert np.array_equal(fused._last_m, separate._last_m)
+    assert calls["start"] > 300
+    # the structured start was tried (and so the fused after_qp ran) only when enabled
+    assert (calls["after"] > 100) if structured else (calls["after"] == 0)

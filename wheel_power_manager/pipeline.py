@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .allocation import AllocatorSettings, build_problem, make_allocator
-from .core.dynamics import TractionDemand, rolling_resistance_sum_n, traction_from_rolling_sum
+from .core.dynamics import TractionDemand, cycle_traction
 from .core.efficiency import MobilityIndices, PowerBalance
 from .core.jit import kernel
 from .core.terrain import TerrainSpec
@@ -240,9 +240,11 @@ class Pipeline:
             self._new_estimate = False
             diags.append(Diagnostic("estimator", WARN, "; ".join(estimate.warnings))
                          if estimate.warnings else _ESTIMATOR_OK)
+        settings = self.settings
+        # (period_s inline: the same 1 / rate)
         wheel_fresh = (t_s - self._wheel_rx_t_s
-                       <= self.settings.stale_wheel_periods * self.period_s)
-        demand_fresh = (t_s - self._demand_rx_t_s) <= self.settings.stale_demand_s
+                       <= settings.stale_wheel_periods * (1.0 / settings.control_rate_hz))
+        demand_fresh = (t_s - self._demand_rx_t_s) <= settings.stale_demand_s
 
         traction = self._traction(estimate)
         allocation = self._allocate(estimate, traction, diags)
@@ -298,10 +300,8 @@ class Pipeline:
         accel = d.accel_x_mps2 if d is not None else 0.0
         yaw_acc = d.yaw_accel_radps2 if d is not None else 0.0
         # A wheel without a finite load estimate carries no rolling resistance.
-        rolling = rolling_resistance_sum_n(self._f, estimate.normal_load_n)
-        traction = traction_from_rolling_sum(self.vehicle, estimate.speed_mps, accel, rolling,
-                                             grade_rad=estimate.grade_rad,
-                                             yaw_accel_radps2=yaw_acc)
+        traction = cycle_traction(self.vehicle, self._f, estimate.normal_load_n,
+                                  estimate.speed_mps, accel, estimate.grade_rad, yaw_acc)
         if d is not None and d.force_n is not None:
             yaw = d.yaw_moment_nm if d.yaw_moment_nm is not None else 0.0
             traction = new_record(TractionDemand, {

@@ -5,7 +5,9 @@ calls.
 
 - :func:`staged_baseline_cycle`: cycle_kernels.stage_problem, baseline_kernels.baseline_cycle
   and result_kernels.result_quantities (baselines.py);
-- :func:`staged_setup_cycle`: stage_problem and sqp_kernels.setup_cycle (qp.py).
+- :func:`staged_setup_cycle`: stage_problem and sqp_kernels.setup_cycle (qp.py);
+- :func:`prepare_and_start`: an SQP pass's sqp_kernels.prepare_qp and, when a structured
+  start came out and is to be tried, sqp_kernels.after_qp on it (qp.py).
 
 Each stops right after staging unless it returned STAGE_OK (and, for the baselines, the
 wheel speeds have one value per wheel): the caller then takes its step-by-step path, which
@@ -22,7 +24,7 @@ from ..core.jit import kernel
 from .baseline_kernels import baseline_cycle
 from .cycle_kernels import STAGE_BAD_SHAPE, STAGE_OK, stage_problem
 from .result_kernels import result_quantities
-from .sqp_kernels import setup_cycle
+from .sqp_kernels import after_qp, prepare_qp, setup_cycle
 
 F64 = npt.NDArray[np.float64]
 B8 = npt.NDArray[np.bool_]
@@ -90,3 +92,26 @@ def staged_setup_cycle(speed: float, demand: float, yaw_moment: float, has_yaw: 
                                                demand, warm, last_force, last_model, con,
                                                bparts, f0, m0, bnd, y_cache)
     return float(STAGE_OK), f_ref, y_ref, ok0, y_changed
+
+
+@kernel("UniTuple(float64, 6)(float64[:, :], float64[:], float64[:, :], float64, float64, "
+        "float64, boolean, float64, float64, boolean, float64[:], float64[:], float64[:], "
+        "float64[:], float64[:], float64[:], float64[:], boolean, float64[:], float64[:, :], "
+        "float64[:, :], float64, float64[:, :], boolean, boolean, float64[:], float64[:, :])")
+def prepare_and_start(model: F64, f0: F64, bnd: F64, f_ref: float, y_ref: float,
+                      demand: float, has_yaw: bool, yaw_moment: float, yaw_weight: float,
+                      structured: bool, px: F64, q: F64, lower: F64, upper: F64, yhat: F64,
+                      x0: F64, y0: F64, try_start: bool, f1: F64, m1: F64, con: F64,
+                      tol_far: float, bparts: F64, has_power: bool, has_rate: bool,
+                      scratch: F64, bnd_next: F64) -> tuple[float, ...]:
+    """prepare_qp, then, when it made a start point and ``try_start``, after_qp on that
+    point as a finished iterate (x = x0; into f1 / m1 / bnd_next).  Returns (target,
+    started, and after_qp's code, gap, loss, power check, or four NaN when it did not run)."""
+    target, started = prepare_qp(model, f0, bnd, f_ref, y_ref, demand, has_yaw, yaw_moment,
+                                 yaw_weight, structured, px, q, lower, upper, yhat, x0, y0)
+    if not (started > 0.0 and try_start):
+        return target, started, np.nan, np.nan, np.nan, np.nan
+    code, gap, loss, ok = after_qp(x0, True, f0, f1, model, m1, con, bnd, target, f_ref,
+                                   tol_far, px, bparts, has_power, has_rate, demand, scratch,
+                                   bnd_next)
+    return target, started, code, gap, loss, ok

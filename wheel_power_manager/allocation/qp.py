@@ -26,7 +26,7 @@ from .cycle_kernels import (
     clip_to_sum,
     repair_sum,
 )
-from .fused_kernels import staged_setup_cycle
+from .fused_kernels import prepare_and_start, staged_setup_cycle
 from .model_kernels import M_NEG_CURV, M_POS_CURV, M_SLIP, N_CONST, N_MODEL, evaluate_model
 from .osqp_workspace import OsqpWorkspace
 from .problem import check_structure, describe_bad_numbers, power_safe_forces
@@ -34,7 +34,7 @@ from .qp_layout import qp_layout
 from .qp_result import finish
 from .result import fallback_result
 from .settings import AllocatorSettings
-from .sqp_kernels import after_qp, prepare_qp, relinearise, setup_cycle
+from .sqp_kernels import after_qp, relinearise, setup_cycle
 from .staging import stage
 
 _EMPTY = np.zeros(0)
@@ -200,18 +200,18 @@ class OptimalAllocator:
         gap_tol = s.relative_gap_tol
         trust_start = True
         for iterations in range(1, s.max_relinearisations + 1):
-            target, started = prepare_qp(m0, f0, bnd, f_ref, y_ref, demand, has_yaw, mz_value,
-                                         s.yaw_weight, s.structured_start, px, q, lower,
-                                         upper, self._yhat, x0, y0)
+            # The QP's vectors and, where it has one, its structured optimum (x0) taken as
+            # the SQP step, in one call.  OSQP solves the QP whose point is returned: when
+            # this step converges, the same QP is solved by OSQP (from this point) below,
+            # and its solution is the one used.
+            try_start = trust_start and iterations < s.max_relinearisations
+            target, started, code, gap, loss1, ok1 = prepare_and_start(
+                m0, f0, bnd, f_ref, y_ref, demand, has_yaw, mz_value, s.yaw_weight,
+                s.structured_start, px, q, lower, upper, self._yhat, x0, y0, try_start,
+                f_other, m_other, con, tol_far, bparts, has_power, has_rate, self._scratch,
+                bnd_other)
             use_osqp = True
-            if started > 0.0 and trust_start and iterations < s.max_relinearisations:
-                # The structured optimum of this QP as the SQP step.  OSQP solves the QP
-                # whose point is returned: when this step converges, the same QP is solved
-                # by OSQP (from this point) below, and its solution is the one used.
-                code, gap, loss1, ok1 = after_qp(x0, True, f0, f_other, m0, m_other, con, bnd,
-                                                 target, f_ref, tol_far, px, bparts,
-                                                 has_power, has_rate, demand, self._scratch,
-                                                 bnd_other)
+            if started > 0.0 and try_start:
                 use_osqp = code != -1.0 or (
                     ok1 > 0.0 and gap <= gap_tol * max(loss1, 1e-12) + 1e-15)
             if use_osqp:

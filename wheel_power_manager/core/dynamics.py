@@ -89,6 +89,33 @@ def traction_from_rolling_sum(vehicle: VehicleParams, speed_mps: float, accel_x_
         "yaw_moment_nm": float(vehicle.yaw_inertia_kgm2 * yaw_accel_radps2)})
 
 
+def cycle_traction(vehicle: VehicleParams, rolling_resistance: npt.NDArray[np.float64],
+                   normal_load_n: npt.NDArray[np.float64], speed_mps: float,
+                   accel_x_mps2: float, grade_rad: float, yaw_accel_radps2: float
+                   ) -> TractionDemand:
+    """:func:`rolling_resistance_sum_n` then :func:`traction_from_rolling_sum` (the control
+    cycle's inverse dynamics) in one compiled call, :func:`traction_kernel`; where that
+    declines (an input not finite, or not a float), the two functions run and raise what
+    they raise."""
+    v = vehicle
+    try:
+        ok, terms = traction_kernel(
+            rolling_resistance, normal_load_n, speed_mps, accel_x_mps2, grade_rad,
+            yaw_accel_radps2, v.mass_kg, v.rotating_mass_factor, v.air_density_kgpm3,
+            v.drag_area_m2, v.yaw_inertia_kgm2)
+    except TypeError:
+        ok = False
+    if not ok:
+        return traction_from_rolling_sum(
+            v, speed_mps, accel_x_mps2, rolling_resistance_sum_n(rolling_resistance,
+                                                                 normal_load_n),
+            grade_rad=grade_rad, yaw_accel_radps2=yaw_accel_radps2)
+    total, inertia, grade, rolling, drag, yaw = terms
+    return new_record(TractionDemand, {
+        "total_force_n": total, "inertia_force_n": inertia, "grade_force_n": grade,
+        "rolling_resistance_n": rolling, "air_drag_n": drag, "yaw_moment_nm": yaw})
+
+
 _IN = "Array(float64, 1, 'A', readonly=True)"
 
 
@@ -107,3 +134,30 @@ def rolling_resistance_sum_n(rolling_resistance: npt.NDArray[np.float64],
         if np.isfinite(rz):
             total += rolling_resistance[i] * rz
     return total
+
+
+@kernel(f"Tuple((boolean, UniTuple(float64, 6)))({_IN}, {_IN}, float64, float64, float64, "
+        "float64, float64, float64, float64, float64, float64)")
+def traction_kernel(rolling_resistance: npt.NDArray[np.float64],
+                    normal_load_n: npt.NDArray[np.float64], speed_mps: float,
+                    accel_x_mps2: float, grade_rad: float, yaw_accel_radps2: float,
+                    mass_kg: float, rotating_mass_factor: float, air_density_kgpm3: float,
+                    drag_area_m2: float, yaw_inertia_kgm2: float
+                    ) -> tuple[bool, tuple[float, float, float, float, float, float]]:
+    """:func:`rolling_resistance_sum_n` then :func:`traction_from_rolling_sum` in one call,
+    the same operations in the same order: (True, TractionDemand's fields in order), or
+    (False, zeros) where that function raises (an input or the sum not finite): the caller
+    then runs it for its error."""
+    rolling_sum_n = rolling_resistance_sum_n(rolling_resistance, normal_load_n)
+    speed = speed_mps
+    accel = accel_x_mps2
+    if not np.isfinite(speed + accel + grade_rad + yaw_accel_radps2 + rolling_sum_n):
+        return False, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    ref = speed if abs(speed) > 1e-3 else accel
+    direction = 1.0 if ref > 0.0 else -1.0 if ref < 0.0 else 0.0
+    inertia = mass_kg * accel * rotating_mass_factor
+    grade = mass_kg * GRAVITY_MPS2 * math.sin(grade_rad)
+    rolling = direction * rolling_sum_n
+    drag = 0.5 * air_density_kgpm3 * drag_area_m2 * speed * abs(speed)
+    return True, (inertia + grade + rolling + drag, inertia, grade, rolling, drag,
+                  yaw_inertia_kgm2 * yaw_accel_radps2)
