@@ -24,10 +24,9 @@ from .problem import check_structure, describe_bad_numbers
 from .result import fallback_result
 from .result_kernels import result_quantities
 from .settings import AllocatorSettings
-from .staging import stage
+from .staging import rate_inputs, stage
 
 _NO_SPEEDS = np.zeros(0)
-_EMPTY = np.zeros(0)
 
 
 class _Baseline:
@@ -53,11 +52,7 @@ class _Baseline:
         # (bad numbers, lengths or types, a split that is not finite) takes the step-by-step
         # path, which stages it again and decides as it always did.
         p = problem
-        prev = p.previous_torque_nm
-        step = p.max_torque_step_nm
-        has_rate = prev is not None and step is not None
-        if prev is None or step is None:
-            prev = step = _EMPTY
+        has_rate, prev, step = rate_inputs(p)
         w = p.wheel_speed_radps
         mz = p.yaw_moment_nm
         n = self._n

@@ -35,9 +35,8 @@ from .qp_result import finish
 from .result import fallback_result
 from .settings import AllocatorSettings
 from .sqp_kernels import after_qp, relinearise, setup_cycle
-from .staging import stage
+from .staging import rate_inputs, stage
 
-_EMPTY = np.zeros(0)
 _ACCEPTED = {1, 2, 7, 8}  # solved, solved inaccurate, max iter, time limit: residuals decide
 _UNFINISHED = {7, 8}
 
@@ -102,13 +101,7 @@ class OptimalAllocator:
         setup = self._stage_and_set_up(problem)
         if setup is None:
             return self._allocate_stepwise(problem)
-        try:
-            result = self._solve(problem, setup)
-        except (FloatingPointError, ValueError, ArithmeticError) as exc:
-            result = fallback_result(problem, self._s, f"numerical error: {exc}")
-        if result.status is AllocationStatus.FALLBACK:
-            self._warm = False
-        return result
+        return self._solve_or_fall_back(problem, setup)
 
     def _allocate_stepwise(self, problem: AllocationProblem) -> AllocationResult:
         code = stage(problem, self._inp)
@@ -118,8 +111,13 @@ class OptimalAllocator:
         if code == STAGE_BAD_NUMBER and describe_bad_numbers(problem) is not None:
             self._warm = False
             return fallback_result(problem, self._s, "invalid input")
+        return self._solve_or_fall_back(problem, None)
+
+    def _solve_or_fall_back(self, problem: AllocationProblem,
+                            setup: tuple[float, float, float, float] | None
+                            ) -> AllocationResult:
         try:
-            result = self._solve(problem, None)
+            result = self._solve(problem, setup)
         except (FloatingPointError, ValueError, ArithmeticError) as exc:
             result = fallback_result(problem, self._s, f"numerical error: {exc}")
         if result.status is AllocationStatus.FALLBACK:
@@ -136,11 +134,7 @@ class OptimalAllocator:
         w = p.wheel_speed_radps  # only its length is checked (staging.stage)
         if w is not None and getattr(w, "shape", None) != (self._n,):
             return None
-        prev = p.previous_torque_nm
-        step = p.max_torque_step_nm
-        has_rate = prev is not None and step is not None
-        if prev is None or step is None:
-            prev = step = _EMPTY
+        has_rate, prev, step = rate_inputs(p)
         mz = p.yaw_moment_nm
         try:
             speed = float(p.speed_mps)

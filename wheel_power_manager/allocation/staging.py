@@ -56,11 +56,17 @@ def _f64(value: ArrayLike) -> FloatArray:
     return np.array(value, dtype=float, order="C")
 
 
+def rate_inputs(p: AllocationProblem) -> tuple[bool, FloatArray, FloatArray]:
+    """The rate limit as the kernels take it: whether there is one, the previous torque and
+    the largest step (empty arrays when there is none)."""
+    prev, step = p.previous_torque_nm, p.max_torque_step_nm
+    if prev is None or step is None:
+        return False, _EMPTY, _EMPTY
+    return True, prev, step
+
+
 def _stage(p: AllocationProblem, inp: FloatArray, *, convert: bool) -> int:
-    prev = p.previous_torque_nm
-    step = p.max_torque_step_nm
-    has_rate = prev is not None and step is not None
-    rate = (prev, step) if prev is not None and step is not None else (_EMPTY, _EMPTY)
+    has_rate, *rate = rate_inputs(p)
     a = (p.normal_load_n, p.friction, p.tire_b, p.tire_c, p.tire_e, p.rolling_radius_m,
          p.efficiency_positive, p.efficiency_negative, p.max_torque_nm, p.min_torque_nm,
          p.max_power_w, p.y_m, rate[0], rate[1])

@@ -181,14 +181,20 @@ class JointStateParser:
         if (nsec >= 1_000_000_000 or not _size_ok(data, end)
                 or not _within(velocity, MAX_WHEEL_SPEED_RADPS)):
             return None
-        if effort is None:
-            torque = np.full(self.n, np.nan)
-        elif _within(effort, MAX_WHEEL_TORQUE_NM):
-            torque = np.array(self._pick(effort))
-        else:
+        torque = self._torque(effort)
+        if torque is None:
             return None
         stamp = None if sec == 0 and nsec == 0 else sec + nsec * 1e-9
         return stamp, np.array(self._pick(velocity)), torque
+
+    def _torque(self, effort: tuple[float, ...] | None) -> FloatArray | None:
+        """The wheels' torques from a message's effort (NaN: none given); None when one is
+        beyond the plausible range (the message is rejected)."""
+        if effort is None:
+            return np.full(self.n, np.nan)
+        if _within(effort, MAX_WHEEL_TORQUE_NM):
+            return np.array(self._pick(effort))
+        return None
 
     def _parse(self, data: bytes) -> tuple[float | None, FloatArray, FloatArray] | None:
         names, values = self._names, self._values
@@ -229,11 +235,8 @@ class JointStateParser:
             return None
         if not _size_ok(data, pos) or not _within(velocity, MAX_WHEEL_SPEED_RADPS):
             return None
-        if effort is None:
-            torque = np.full(self.n, np.nan)
-        elif _within(effort, MAX_WHEEL_TORQUE_NM):
-            torque = np.array(self._pick(effort))
-        else:
+        torque = self._torque(effort)
+        if torque is None:
             return None
         if effort is None or eff_count + 8 == pos - 8 * count:
             # the layout of this message, for the next ones (the effort after its count and
