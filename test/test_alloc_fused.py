@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from alloc_problems import random_problem
 
 from wheel_power_manager.allocation import make_allocator
 from wheel_power_manager.allocation.baselines import _Baseline
@@ -25,20 +26,7 @@ FIELDS = ("normal_load_n", "friction", "tire_b", "tire_c", "tire_e", "rolling_ra
 
 def _problem(rng: np.random.Generator, rate: bool = True, yaw: bool = False
              ) -> AllocationProblem:
-    load = rng.uniform(3e3, 4e4, N)
-    tmax = rng.uniform(2e3, 2e4, N)
-    return AllocationProblem(
-        speed_mps=float(rng.uniform(0.0, 30.0)), required_force_n=float(rng.uniform(-2e4, 6e4)),
-        normal_load_n=load, friction=rng.uniform(0.1, 1.0, N), tire_b=rng.uniform(4, 12, N),
-        tire_c=rng.uniform(1.4, 2.3, N), tire_e=rng.uniform(-1.0, 0.99, N),
-        rolling_radius_m=rng.uniform(0.3, 0.6, N), efficiency_positive=rng.uniform(0.85, 1, N),
-        efficiency_negative=rng.uniform(0.85, 1, N), max_torque_nm=tmax,
-        min_torque_nm=-tmax * rng.choice([0.0, 1.0], N), max_power_w=rng.uniform(2e4, 2e5, N),
-        y_m=np.tile([1.0, -1.0], N // 2) * rng.uniform(0.5, 1.5, N),
-        yaw_moment_nm=float(rng.uniform(-2e4, 2e4)) if yaw else None,
-        previous_torque_nm=rng.uniform(-5e3, 5e3, N) if rate else None,
-        max_torque_step_nm=rng.uniform(0.0, 3e3, N) if rate else None,
-        wheel_speed_radps=rng.uniform(5.0, 40.0, N) if rng.random() < 0.5 else None)
+    return random_problem(rng, N, rate=rate, yaw=yaw, sided=True, wheel_speeds=True)
 
 
 def _odd(rng: np.random.Generator, prob: AllocationProblem) -> AllocationProblem:

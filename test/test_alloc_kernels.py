@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import osqp
+from alloc_problems import random_problem
 
 from wheel_power_manager.allocation.cycle_kernels import (
     N_BPART,
@@ -248,18 +249,7 @@ def test_projection_equals_the_array_steps() -> None:
 
 
 def _problem(rng: np.random.Generator, n: int, rate: bool) -> AllocationProblem:
-    load = rng.uniform(3e3, 4e4, n)
-    tmax = rng.uniform(2e3, 2e4, n)
-    return AllocationProblem(
-        speed_mps=float(rng.uniform(0.0, 30.0)), required_force_n=float(rng.uniform(-2e4, 6e4)),
-        normal_load_n=load, friction=rng.uniform(0.1, 1.0, n), tire_b=rng.uniform(4, 12, n),
-        tire_c=rng.uniform(1.4, 2.3, n), tire_e=rng.uniform(-1.0, 0.99, n),
-        rolling_radius_m=rng.uniform(0.3, 0.6, n), efficiency_positive=rng.uniform(0.85, 1, n),
-        efficiency_negative=rng.uniform(0.85, 1, n), max_torque_nm=tmax,
-        min_torque_nm=-tmax * rng.choice([0.0, 1.0], n), max_power_w=rng.uniform(2e4, 2e5, n),
-        y_m=rng.uniform(-1.5, 1.5, n),
-        previous_torque_nm=rng.uniform(-5e3, 5e3, n) if rate else None,
-        max_torque_step_nm=rng.uniform(0.0, 3e3, n) if rate else None)
+    return random_problem(rng, n, rate=rate)
 
 
 def test_bounds_equal_force_bounds() -> None:
