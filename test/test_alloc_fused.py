@@ -71,6 +71,14 @@ def _outcome(fn: Any, prob: AllocationProblem) -> AllocationResult | str:
         return f"{type(exc).__name__}: {exc}"
 
 
+def _same_outcome(a: AllocationResult | str, b: AllocationResult | str) -> None:
+    """The same result bit for bit, or the same error."""
+    if isinstance(a, str) or isinstance(b, str):
+        assert a == b
+    else:
+        _same_result(a, b)
+
+
 @pytest.mark.parametrize("strategy", ["equal_torque", "load_proportional", "locked"])
 def test_baseline_fused_cycle_equals_the_stepwise_path(strategy: str) -> None:
     rng = np.random.default_rng(41)
@@ -83,12 +91,8 @@ def test_baseline_fused_cycle_equals_the_stepwise_path(strategy: str) -> None:
         if k % 3 == 1:
             prob = _odd(rng, prob)
             odd += 1
-        a = _outcome(fused.allocate, prob)
-        b = _outcome(stepwise._allocate_stepwise, prob)
-        if isinstance(a, str) or isinstance(b, str):
-            assert a == b
-        else:
-            _same_result(a, b)
+        _same_outcome(_outcome(fused.allocate, prob),
+                      _outcome(stepwise._allocate_stepwise, prob))
     assert odd > 100
 
 
@@ -110,12 +114,8 @@ def test_optimal_fused_setup_equals_the_stepwise_path() -> None:
                                    * rng.uniform(0.99, 1.01, N))
         this = _odd(rng, prob) if k % 7 == 3 else prob
         declined += this is not prob
-        a = _outcome(fused.allocate, this)
-        b = _outcome(stepwise._allocate_stepwise, this)
-        if isinstance(a, str) or isinstance(b, str):
-            assert a == b
-        else:
-            _same_result(a, b)
+        _same_outcome(_outcome(fused.allocate, this),
+                      _outcome(stepwise._allocate_stepwise, this))
         assert fused._warm == stepwise._warm
         assert np.array_equal(fused._y_cached, stepwise._y_cached, equal_nan=True)
         assert np.array_equal(fused._last_f, stepwise._last_f)
@@ -190,11 +190,7 @@ def test_fused_prepare_and_start_equals_the_separate_kernels(
         monkeypatch.setattr(qp_module, "prepare_and_start", prepare_and_start)
         a = _outcome(fused.allocate, this)
         monkeypatch.setattr(qp_module, "prepare_and_start", _separate_prepare_and_start)
-        b = _outcome(separate.allocate, this)
-        if isinstance(a, str) or isinstance(b, str):
-            assert a == b
-        else:
-            _same_result(a, b)
+        _same_outcome(a, _outcome(separate.allocate, this))
         assert fused._warm == separate._warm
         assert np.array_equal(fused._last_f, separate._last_f)
         assert np.array_equal(fused._last_m, separate._last_m)
