@@ -31,14 +31,17 @@ from ..core.types import AllocationStatus, Demand, Estimate, SensorFrame, new_re
 from ..core.vehicle import VehicleParams
 from ..errors import InputError, WpmError
 from ..pipeline import CycleOutput, Pipeline, PipelineSettings
+from . import kernels as wk
 from .events import DemandSample, GroundSpeedSample, ImuSample, InputEvent, WheelSample
 from .frames import FrameAssembler
-from .kernels import N_BALANCE, measured_force, recorded_balance
+from .kernels import EPS_W as EPS_W
+from .kernels import cycle_books, measured_force
 from .metrics import (
     EnergyMeter,
     EnergyTotals,
     MobilityEvent,
     MobilityTracker,
+    PackedEnergyMeter,
     SlipSummary,
     SlipTracker,
 )
@@ -46,8 +49,18 @@ from .metrics import (
 DEMAND_MODES = ("auto", "recorded", "torques", "motion")
 #: name of the row judging the recorded torques
 RECORDED = "recorded"
-#: core.efficiency's "no power" threshold, W (the efficiencies of a zero flow are 1)
-EPS_W = 1e-9
+_OPTIMAL = AllocationStatus.OPTIMAL
+_BASELINE = AllocationStatus.BASELINE
+_SATURATED = AllocationStatus.SATURATED
+
+
+def balance_record(b: list[float]) -> PowerBalance:
+    """PowerBalance(*b) (kernels.B_* order) without its generated __init__ (the same
+    record: test_replay_records); a dict display costs half of dict(zip(...))."""
+    return new_record(PowerBalance, {
+        "wheel_input_w": b[0], "slip_loss_w": b[1], "rolling_loss_w": b[2], "output_w": b[3],
+        "driveline_loss_w": b[4], "transmission_loss_w": b[5], "engine_w": b[6],
+        "slip_efficiency": b[7], "driveline_efficiency": b[8]})
 
 
 @dataclass(frozen=True)
@@ -133,10 +146,40 @@ class ReplayEngine:
         # strategy's estimator would make the same estimate from the same frames, so the
         # first pipeline's estimate is given to the others (bit for bit what they would make).
         self._share_estimate = not ps.closed_loop
-        self.frames = FrameAssembler(vehicle.n_wheels)
-        self.meters = {name: EnergyMeter(vehicle.energy) for name in self.pipelines}
-        self.recorded_meter = EnergyMeter(vehicle.energy)
-        self.slips = SlipTracker(vehicle.wheel_names)
+        n = vehicle.n_wheels
+        e = vehicle.energy
+        # The workspace of the per-cycle kernel (kernels.cycle_books): the held torques, the
+        # slip statistics and the recorded meter are views of it, the vehicle's constants
+        # and the parameters are rows of it, so a cycle hands it over as one argument.
+        names = list(self.pipelines)
+        k = len(names)
+        ws = np.zeros((wk.N_WORKSPACE + k, max(n, wk.N_METER, wk.N_BALANCE, wk.N_PARAMS,
+                                               wk.N_METER_ROW * k)))
+        for row, values in ((wk.W_RADIUS, vehicle.rolling_radius_m),
+                            (wk.W_ROLLING, terrain.rolling_resistance),
+                            (wk.W_EFF_POS, vehicle.efficiency_positive),
+                            (wk.W_EFF_NEG, vehicle.efficiency_negative)):
+            ws[row, :n] = values
+        self._eta_source = (e.transmission_efficiency if e.kind == "fuel"
+                            else e.drive_efficiency)
+        self._ws = ws
+        self.frames = FrameAssembler(n, ws[wk.W_HELD, :n])
+        #: each strategy's meter; its sums are a workspace row, added by the cycle's kernel
+        self.meters: dict[str, EnergyMeter] = {
+            name: PackedEnergyMeter(e, ws[wk.W_STRATEGY + i, :wk.N_METER])
+            for i, name in enumerate(names)}
+        #: a strategy's index in the kernel's input slots, and an empty slot
+        self._slot = {name: float(i) for i, name in enumerate(names)}
+        self._empty_slot = [-1.0] + [0.0] * (wk.N_METER_ROW - 1)
+        self._input = ws[wk.W_INPUT, :wk.N_METER_ROW * k]
+        #: the recorded torques' meter: its sums are added by the engine's one kernel call
+        self.recorded_meter = PackedEnergyMeter(vehicle.energy, ws[wk.W_METER, :wk.N_METER])
+        self.slips = SlipTracker(vehicle.wheel_names,
+                                 state=ws[wk.W_SLIP:wk.W_SLIP + wk.N_SLIP_STATE, :n])
+        ws[wk.W_PARAMS, :wk.N_PARAMS] = (self.period_s, self._eta_source,
+                                         float(e.kind == "electric"), self.slips.threshold, n,
+                                         k)
+        self._balance = ws[wk.W_BALANCE, :wk.N_BALANCE]
         self.mobility = MobilityTracker()
         self.notes: list[str] = []
         self._errors: dict[str, int] = {}
@@ -149,11 +192,6 @@ class ReplayEngine:
         self._pending_demand: Demand | None = None
         self._motion_accel = 0.0
         self._last_primary: CycleOutput | None = None
-        self._f = terrain.rolling_resistance
-        e = vehicle.energy
-        self._eta_source = (e.transmission_efficiency if e.kind == "fuel"
-                            else e.drive_efficiency)
-        self._balance = np.empty(N_BALANCE)
 
     # -- input -------------------------------------------------------------------------------
     def push(self, event: InputEvent) -> None:
@@ -161,17 +199,19 @@ class ReplayEngine:
         t = event.t_s
         if not math.isfinite(t):
             raise InputError(f"sample time is not finite ({t})")
-        if t < self._last_event_s:
+        last = self._last_event_s
+        if t < last:
             raise InputError(f"sample at {t:.6f} s is before the previous one at "
-                             f"{self._last_event_s:.6f} s")
+                             f"{last:.6f} s")
         if self._anchor_s is None:
             self._anchor_s, self._k = t, 1
-        elif t - self._last_event_s > self.settings.max_gap_s:
-            self._run_until(self._last_event_s + self.settings.max_gap_s)
-            self.notes.append(f"gap of {t - self._last_event_s:.1f} s in the recording at "
-                              f"{self._last_event_s:.3f} s: the control clock restarts")
+        elif t - last > self.settings.max_gap_s:
+            self._run_until(last + self.settings.max_gap_s)
+            self.notes.append(f"gap of {t - last:.1f} s in the recording at "
+                              f"{last:.3f} s: the control clock restarts")
             self._anchor_s, self._k = t, 1
-        self._run_until(t)
+        if self._anchor_s + self._k * self.period_s < t:  # a cycle is due (_run_until's test)
+            self._run_until(t)
         self._last_event_s = t
         if isinstance(event, WheelSample):
             self.frames.add_wheels(event)
@@ -262,19 +302,36 @@ class ReplayEngine:
         # which sees its applied torques; open loop the shared one), so a strategy's totals
         # do not depend on which one is recorded; the recorded torques are judged with the
         # optimal pipeline's estimate.
+        # (EnergyMeter.add's numbers into the kernel's input slots; the sums are made in
+        # cycle_books, the rare cycle counts here)
+        x: list[float] = []
+        slot = self._slot
         for name, out in outputs.items():
-            self.meters[name].add(dt, out.estimate.speed_mps, out.balance,
-                                  out.allocation.status, out.command.safe_state,
-                                  out.allocation.unallocated_force_n)
-        ref = outputs.get("optimal", primary)
-        recorded = self._recorded_balance(t_s, ref)
-        if recorded is not None:
-            self.recorded_meter.add(dt, ref.estimate.speed_mps, recorded)
+            b = out.balance
+            alloc = out.allocation
+            x += (slot[name], out.estimate.speed_mps, b.engine_w, b.wheel_input_w, b.output_w,
+                  b.slip_loss_w, b.driveline_loss_w, b.rolling_loss_w,
+                  alloc.unallocated_force_n)
+            status, safe = alloc.status, out.command.safe_state
+            if (status is not _OPTIMAL and status is not _BASELINE) or safe:
+                self.meters[name].count(status, safe)
+        if len(outputs) < len(slot):
+            x += self._empty_slot * (len(slot) - len(outputs))
+        self._input[:] = x
+        # The recorded torques (judged with the optimal pipeline's estimate) and the
+        # primary's slips: one kernel call for their sums.
+        ref = outputs.get("optimal", primary).estimate
         est = primary.estimate
-        self.slips.add(dt, est.slip, est.wheel_valid)
+        recorded = None
+        if cycle_books(self._ws, self.vehicle.driven,
+                       not t_s - self.frames.held_torque_t_s > self.settings.torque_fresh_s,
+                       ref.rolling_radius_m, ref.slip, ref.normal_load_n, ref.speed_mps,
+                       est.slip, est.wheel_valid):
+            recorded = balance_record(self._balance.tolist())
+        self.slips.time_s += dt
         alloc = primary.allocation
         self.mobility.add(t_s, primary.mobility.p_x, primary.mobility.p_mu,
-                          alloc.status == AllocationStatus.SATURATED, alloc.unallocated_force_n)
+                          alloc.status == _SATURATED, alloc.unallocated_force_n)
         self._last_primary = primary
         if self.on_cycle is not None:
             self.on_cycle(CycleRecord(t_s, dt, frame, demand, primary, outputs, recorded))
@@ -286,17 +343,3 @@ class ReplayEngine:
         force = measured_force(self.frames.held_torque_nm, self.vehicle.driven,
                                self.vehicle.rolling_radius_m)
         return None if math.isnan(force) else force
-
-    def _recorded_balance(self, t_s: float, primary: CycleOutput) -> PowerBalance | None:
-        """The power balance of the measured torques, with the primary's estimate."""
-        if t_s - self.frames.held_torque_t_s > self.settings.torque_fresh_s:
-            return None
-        est = primary.estimate
-        v = self.vehicle
-        b = self._balance
-        if not recorded_balance(self.frames.held_torque_nm, v.driven, est.rolling_radius_m,
-                                v.rolling_radius_m, est.slip, est.normal_load_n, self._f,
-                                est.speed_mps, v.efficiency_positive, v.efficiency_negative,
-                                self._eta_source, EPS_W, b):
-            return None
-        return PowerBalance(*b.tolist())

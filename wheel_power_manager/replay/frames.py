@@ -18,7 +18,7 @@ class FrameAssembler:
     the measured torque is also kept, with its time, for judging the recorded behaviour.
     """
 
-    def __init__(self, n_wheels: int) -> None:
+    def __init__(self, n_wheels: int, held_torque_nm: FloatArray | None = None) -> None:
         self.n = n_wheels
         self._nan = np.full(n_wheels, np.nan)  # copied: cheaper than np.full every cycle
         self._speed = np.full(n_wheels, np.nan)
@@ -28,22 +28,35 @@ class FrameAssembler:
         self._ground: float | None = None
         self._t_s: float | None = None
         self._fresh = False
-        #: last measured torque per wheel (held between samples) and when it came
-        self.held_torque_nm = np.full(n_wheels, np.nan)
+        #: last measured torque per wheel (held between samples) and when it came (in
+        #: ``held_torque_nm`` when given: the engine's workspace row)
+        self.held_torque_nm = (np.empty(n_wheels) if held_torque_nm is None
+                               else held_torque_nm)
+        self.held_torque_nm[:] = np.nan
         self.held_torque_t_s = -np.inf
 
+    # _touch inlined in the add_* methods (one sample per call, thousands per second):
+    # ``t > newest`` is max(newest, t) without the call
     def add_wheels(self, s: WheelSample) -> None:
+        t = s.t_s
         if merge_wheels(s.speed_radps, s.torque_nm, self._speed, self._torque,
                         self.held_torque_nm):
-            self.held_torque_t_s = s.t_s
-        self._touch(s.t_s)
+            self.held_torque_t_s = t
+        newest = self._t_s
+        if newest is None or t > newest:
+            self._t_s = t
+        self._fresh = True
 
     def add_imu(self, s: ImuSample) -> None:
         if s.accel_mps2 is not None:
             self._accel = s.accel_mps2
         if s.gyro_radps is not None:
             self._gyro = s.gyro_radps
-        self._touch(s.t_s)
+        t = s.t_s
+        newest = self._t_s
+        if newest is None or t > newest:
+            self._t_s = t
+        self._fresh = True
 
     def add_ground_speed(self, s: GroundSpeedSample) -> None:
         self._ground = s.speed_mps

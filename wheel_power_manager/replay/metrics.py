@@ -6,6 +6,7 @@ and the totals of several bags add up into one merged report.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -13,7 +14,19 @@ import numpy as np
 from ..core.efficiency import PowerBalance
 from ..core.types import AllocationStatus
 from ..core.vehicle import BoolArray, EnergySource, FloatArray
-from .kernels import track_slips
+from .kernels import (
+    N_BALANCE,
+    N_METER,
+    N_METER_ROW,
+    N_SLIP_STATE,
+    S_EVENTS,
+    S_MAX,
+    S_OVER_S,
+    S_SUM,
+    meter_add,
+    meter_rows,
+    track_slips,
+)
 
 #: a mobility index below this is reported as an event (0 = limit of mobility)
 MOBILITY_MARGIN = 0.1
@@ -91,47 +104,88 @@ class EnergyTotals:
 
 
 class EnergyMeter:
-    """Integrates one strategy's :class:`PowerBalance` over the cycles of a replay."""
+    """Integrates one strategy's :class:`PowerBalance` over the cycles of a replay.
+
+    A cycle's numbers are appended to a flat buffer (one C call) and summed by a kernel
+    (kernels.meter_rows: the Python form's operations, in cycle order) every
+    :attr:`CHUNK` cycles and when the result is read."""
+
+    #: cycles buffered before they are summed (bounded memory: 18 kB)
+    CHUNK = 256
 
     def __init__(self, energy: EnergySource) -> None:
         self.energy = energy
         self.totals = EnergyTotals()
         self._electric = energy.kind == "electric"
-        # Python floats: nine small sums cost less this way than as one numpy call
-        self._acc = [0.0] * 9
+        #: the nine integrals (EnergyTotals' order) and the cycle count: kernels.N_METER
+        self.sums = np.zeros(N_METER)
+        self._pending = array("d")
+        self._limit = self.CHUNK * N_METER_ROW
+        #: cycles saturated, fell back, in the safe state (index 0 unused)
         self._counts = [0, 0, 0, 0]
 
     def add(self, dt_s: float, speed_mps: float, b: PowerBalance,
             status: AllocationStatus | None = None, safe_state: bool = False,
             unmet_force_n: float = 0.0) -> None:
-        a, c = self._acc, self._counts
-        engine_w = b.engine_w
-        source = engine_w if self._electric else max(engine_w, 0.0)
-        a[0] += dt_s
-        a[1] += dt_s * abs(speed_mps)
-        a[2] += dt_s * source
-        wheel_input_w = b.wheel_input_w
-        if wheel_input_w > 0.0:  # traction phase
-            a[3] += dt_s * wheel_input_w
-            a[4] += dt_s * b.output_w
-            a[5] += dt_s * b.slip_loss_w
-            a[6] += dt_s * b.driveline_loss_w
-        a[7] += dt_s * b.rolling_loss_w
-        if math.isfinite(unmet_force_n):
-            a[8] += dt_s * abs(unmet_force_n * speed_mps)
-        c[0] += 1
+        p = self._pending
+        # the kernels.meter_rows row
+        p.extend((dt_s, speed_mps, b.engine_w, b.wheel_input_w, b.output_w, b.slip_loss_w,
+                  b.driveline_loss_w, b.rolling_loss_w, unmet_force_n))
+        if len(p) >= self._limit:
+            self.flush()
+        self.count(status, safe_state)
+
+    def count(self, status: AllocationStatus | None, safe_state: bool) -> None:
+        """The cycle counts of one cycle (its sums added elsewhere, e.g. by the engine's
+        kernel into :attr:`sums`)."""
         if status is not None and status is not _OPTIMAL:
+            c = self._counts
             if status == _SATURATED:
                 c[1] += 1
             elif status == _FALLBACK:
                 c[2] += 1
         if safe_state:
-            c[3] += 1
+            self._counts[3] += 1
+
+    def flush(self) -> None:
+        """Sum the buffered cycles."""
+        p = self._pending
+        if p:
+            rows = np.frombuffer(p, dtype=np.float64)
+            meter_rows(self.sums, self._electric, rows)
+            del rows  # the buffer's export, before the array shrinks
+            del p[:]
 
     def result(self) -> EnergyTotals:
-        a, c = self._acc, self._counts
-        return EnergyTotals(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], c[0], c[1],
-                            c[2], c[3])
+        self.flush()
+        a, c = self.sums.tolist(), self._counts
+        return EnergyTotals(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], int(a[9]),
+                            c[1], c[2], c[3])
+
+
+class PackedEnergyMeter(EnergyMeter):
+    """An :class:`EnergyMeter` that sums each cycle at once, into :attr:`sums` (a view the
+    caller may give, e.g. of the engine's workspace, so that a kernel adds to it)."""
+
+    def __init__(self, energy: EnergySource, sums: FloatArray | None = None) -> None:
+        super().__init__(energy)
+        if sums is not None:
+            sums[:] = 0.0
+            self.sums = sums
+        self._b = np.empty(N_BALANCE)
+
+    def add(self, dt_s: float, speed_mps: float, b: PowerBalance,
+            status: AllocationStatus | None = None, safe_state: bool = False,
+            unmet_force_n: float = 0.0) -> None:
+        self._b[:] = astuple_balance(b)
+        meter_add(self.sums, self._electric, dt_s, speed_mps, self._b, unmet_force_n)
+        self.count(status, safe_state)
+
+
+def astuple_balance(b: PowerBalance) -> tuple[float, ...]:
+    """The balance's fields in their order (kernels.B_*)."""
+    return (b.wheel_input_w, b.slip_loss_w, b.rolling_loss_w, b.output_w, b.driveline_loss_w,
+            b.transmission_loss_w, b.engine_w, b.slip_efficiency, b.driveline_efficiency)
 
 
 @dataclass(frozen=True)
@@ -212,23 +266,27 @@ class SlipSummary:
 
 
 class SlipTracker:
-    def __init__(self, wheel_names: tuple[str, ...], threshold: float = SLIP_EVENT) -> None:
+    def __init__(self, wheel_names: tuple[str, ...], threshold: float = SLIP_EVENT,
+                 state: FloatArray | None = None) -> None:
         n = len(wheel_names)
         self.names = wheel_names
         self.threshold = threshold
-        self._max = np.zeros(n)
-        self._over_s = np.zeros(n)
-        self._events = np.zeros(n, dtype=np.int64)
-        self._was_over = np.zeros(n, dtype=bool)
-        self._sum = np.zeros(n)
-        self._time = 0.0
+        #: the kernel's state, rows kernels.S_* (largest |s|, time over, events, over now,
+        #: time integral): one array (``state``, e.g. a view of the engine's workspace, when
+        #: given), so the engine's one-call bookkeeping updates it
+        self.state = np.zeros((N_SLIP_STATE, n)) if state is None else state
+        self.state[:] = 0.0
+        #: the time the statistics cover, s
+        self.time_s = 0.0
 
     def add(self, dt_s: float, slip: FloatArray, valid: BoolArray) -> None:
-        track_slips(dt_s, slip, valid, self.threshold, self._max, self._over_s, self._events,
-                    self._was_over, self._sum)
-        self._time += dt_s
+        track_slips(dt_s, slip, valid, self.threshold, self.state)
+        self.time_s += dt_s
 
     def result(self) -> SlipSummary:
-        mean = self._sum / self._time if self._time > 0 else self._sum
-        return SlipSummary(self.names, tuple(self._max.tolist()), tuple(self._over_s.tolist()),
-                           tuple(int(x) for x in self._events), tuple(mean.tolist()))
+        st = self.state
+        total = st[S_SUM]
+        mean = total / self.time_s if self.time_s > 0 else total
+        return SlipSummary(self.names, tuple(st[S_MAX].tolist()),
+                           tuple(st[S_OVER_S].tolist()),
+                           tuple(int(x) for x in st[S_EVENTS].tolist()), tuple(mean.tolist()))

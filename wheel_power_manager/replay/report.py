@@ -5,9 +5,9 @@
 - wheel slips (largest, mean, time above the slip-event threshold);
 - mobility events (intervals near the limit of mobility, eq. 24–26).
 
-The per-cycle log is streamed to ``cycles.csv`` and the plot series is decimated as it
-grows, so an hour-long bag costs no more memory than a minute.  Reports of several bags
-merge (:func:`merge_reports`) by adding their totals.
+The per-cycle log (:mod:`.cyclelog`) is streamed to ``cycles.csv`` and the plot series is
+decimated as it grows, so an hour-long bag costs no more memory than a minute.  Reports of
+several bags merge (:func:`merge_reports`) by adding their totals.
 """
 
 from __future__ import annotations
@@ -17,12 +17,13 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import IO
 
 import numpy as np
 
-from ..core.vehicle import EnergySource, FloatArray, VehicleParams
-from .engine import RECORDED, CycleRecord, EngineSummary
+from ..core.vehicle import EnergySource, VehicleParams
+from .cyclelog import CycleLog as CycleLog
+from .cyclelog import SeriesBuffer as SeriesBuffer
+from .engine import RECORDED, EngineSummary
 from .metrics import EnergyTotals as EnergyTotals
 from .metrics import MobilityEvent, SlipSummary
 
@@ -199,137 +200,6 @@ def write_summary_csv(r: ReplayReport, out_dir: Path) -> list[Path]:
                         f"{e.duration_s:.3f}", f"{e.min_p_x:.6g}", f"{e.min_p_mu:.6g}",
                         f"{e.max_unallocated_force_n:.6g}"])
     return paths
-
-
-class SeriesBuffer:
-    """At most ``capacity`` rows for plotting: when full, every other row is dropped and
-    only every 2nd (4th, ...) new row is kept, so memory is bounded for any length."""
-
-    def __init__(self, n_cols: int, capacity: int = 4000) -> None:
-        self.data = np.empty((capacity, n_cols))
-        self.n = 0
-        self.stride = 1
-        self._seen = 0
-
-    def add(self, row: FloatArray) -> None:
-        slot = self.slot()
-        if slot is not None:
-            slot[:] = row
-
-    def slot(self) -> FloatArray | None:
-        """The row to fill for the next sample, or None when the sample is not kept."""
-        self._seen += 1
-        if (self._seen - 1) % self.stride:
-            return None
-        if self.n == len(self.data):
-            half = self.data[::2].copy()
-            self.n = len(half)
-            self.data[: self.n] = half
-            self.stride *= 2
-        self.n += 1
-        row: FloatArray = self.data[self.n - 1]
-        return row
-
-    def rows(self) -> FloatArray:
-        return self.data[: self.n]
-
-
-class CycleLog:
-    """Per-cycle sink: streams ``cycles.csv`` and keeps the decimated plot series."""
-
-    #: cycles.csv rows buffered before a write (bounded memory, ~40 kB)
-    CHUNK = 256
-
-    def __init__(self, vehicle: VehicleParams, strategies: Sequence[str],
-                 csv_path: Path | None = None, *, keep_series: bool = True) -> None:
-        self.vehicle = vehicle
-        self.strategies = list(strategies)
-        self.names = list(vehicle.wheel_names)
-        n = vehicle.n_wheels
-        self._fh: IO[str] | None = None
-        #: formatted rows not written yet (written in chunks: one write per CHUNK rows)
-        self._rows: list[str] = []
-        self._cum_m = 0.0
-        self._cum_j = [0.0] * (len(self.strategies) + 1)
-        self._fuel = vehicle.energy.kind == "fuel"
-        self._n = n
-        self._row_format = ",".join(["%.6f", "%.6g", "%.6g", "%.6g", "%s", "%d"]
-                                    + ["%.6g"] * (3 + 2 * n + len(self.strategies) + 1)
-                                    ) + "\r\n"
-        self.t0: float | None = None
-        self._demand = math.nan
-        # t, speed, demand accel, p_x, p_mu, distance, torque[n], slip[n], energy[k + 1]
-        self.series = SeriesBuffer(6 + 2 * n + len(self.strategies) + 1)
-        #: False: no plots will be made, so the series (and its sums) are not kept
-        self.keep_series = keep_series
-        if csv_path is not None:
-            csv_path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = csv_path.open("w", newline="")
-            csv.writer(self._fh).writerow(
-                ["t_s", "speed_mps", "accel_demand_mps2", "required_force_n", "status",
-                 "safe_state", "p_x", "p_mu", "consumption_per_km"]
-                + [f"torque_nm_{w}" for w in self.names] + [f"slip_{w}" for w in self.names]
-                + [f"engine_w_{s}" for s in self.strategies] + ["engine_w_recorded"])
-
-    def __call__(self, rec: CycleRecord) -> None:
-        out = rec.primary
-        est = out.estimate
-        dt = rec.dt_s
-        t_s = rec.t_s
-        if self.t0 is None:
-            self.t0 = t_s
-        outputs = rec.outputs
-        nan = math.nan
-        recorded = rec.recorded
-        speed = est.speed_mps
-        engine = [o.balance.engine_w if (o := outputs.get(s)) is not None else nan
-                  for s in self.strategies]
-        engine.append(recorded.engine_w if recorded is not None else nan)
-        keep = self.keep_series
-        cum = self._cum_j
-        if keep:
-            self._cum_m += abs(speed) * dt
-            fuel = self._fuel
-            isfinite = math.isfinite
-            for i, p in enumerate(engine):
-                if isfinite(p):
-                    cum[i] += dt * (max(p, 0.0) if fuel else p)
-        demand_in = rec.demand
-        if demand_in is not None:
-            # A demand holds until the next one (demands come at their own rate).
-            self._demand = (demand_in.accel_x_mps2 if demand_in.force_n is None else nan)
-        demand = self._demand
-        mob = out.mobility
-        torque = out.command.torque_nm.tolist()
-        slip = est.slip.tolist()
-        row = self.series.slot() if keep else None
-        if row is not None:
-            # one assignment of the whole row (float64 of Python floats: exact)
-            row[:] = [t_s - self.t0, speed, demand, mob.p_x, mob.p_mu, self._cum_m,
-                      *torque, *slip, *cum]
-        if self._fh is not None:
-            # one %-format for the whole row: what csv.writer wrote, at a fraction of the
-            # cost (numbers and status names never need quoting)
-            rows = self._rows
-            rows.append(self._row_format % (
-                t_s, speed, demand, out.traction.total_force_n, out.allocation.status,
-                out.command.safe_state, mob.p_x, mob.p_mu, out.consumption_per_km,
-                *torque, *slip, *engine))
-            if len(rows) >= self.CHUNK:
-                self._flush()
-
-    def _flush(self) -> None:
-        if self._fh is not None and self._rows:
-            self._fh.write("".join(self._rows))
-        self._rows.clear()
-
-    def close(self) -> None:
-        if self._fh is not None:
-            try:
-                self._flush()
-            finally:
-                self._fh.close()
-                self._fh = None
 
 
 # --------------------------------------------------------------------------- plots

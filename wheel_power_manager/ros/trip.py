@@ -47,9 +47,10 @@ class TripMonitor:
         # The previous sample (the rectangle rule integrates it) and the latest one, as
         # plain floats: the replay feeds every cycle through :meth:`add` without building a
         # PowerSample.
-        self._has_last = False
-        self._last_t = self._last_v = self._last_engine = self._last_input = 0.0
-        self._last_output = self._last_slip = self._last_driveline = 0.0
+        # The previous sample is the latest one as it was when its time was new: a tuple
+        # (t, speed, engine, input, output, slip loss, driveline loss, p_x, p_mu), kept by
+        # reference (no per-field stores).
+        self._last: tuple[float, ...] | None = None
         self._latest: tuple[float, ...] | None = None
         self.duration_s = 0.0
         self.distance_m = 0.0
@@ -75,28 +76,25 @@ class TripMonitor:
         if not (isf(speed_mps) and isf(engine_w) and isf(wheel_input_w) and isf(output_w)
                 and isf(slip_loss_w) and isf(driveline_loss_w)):
             return  # a non-finite sample would poison the whole trip
-        has_last = self._has_last
-        if has_last:
-            dt = t_s - self._last_t
+        last = self._last
+        if last is not None:
+            dt = t_s - last[0]
             if 0.0 < dt <= self.max_gap_s:
                 self.duration_s += dt
-                self.distance_m += abs(self._last_v) * dt
-                self._e_engine += self._last_engine * dt
-                self._e_input += self._last_input * dt
-                self._e_output += self._last_output * dt
-                self._e_slip += self._last_slip * dt
-                self._e_driveline += self._last_driveline * dt
+                self.distance_m += abs(last[1]) * dt
+                self._e_engine += last[2] * dt
+                self._e_input += last[3] * dt
+                self._e_output += last[4] * dt
+                self._e_slip += last[5] * dt
+                self._e_driveline += last[6] * dt
         if isf(p_x) and p_x < self.min_p_x:
             self.min_p_x = p_x
         if isf(p_mu) and p_mu < self.min_p_mu:
             self.min_p_mu = p_mu
-        if not has_last or t_s > self._last_t:
-            self._has_last = True
-            self._last_t, self._last_v, self._last_engine = t_s, speed_mps, engine_w
-            self._last_input, self._last_output = wheel_input_w, output_w
-            self._last_slip, self._last_driveline = slip_loss_w, driveline_loss_w
-        self._latest = (t_s, speed_mps, engine_w, wheel_input_w, output_w, slip_loss_w,
-                        driveline_loss_w, p_x, p_mu)
+        latest = self._latest = (t_s, speed_mps, engine_w, wheel_input_w, output_w,
+                                 slip_loss_w, driveline_loss_w, p_x, p_mu)
+        if last is None or t_s > last[0]:
+            self._last = latest
 
     @property
     def consumption_per_km(self) -> float:
