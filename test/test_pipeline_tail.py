@@ -73,7 +73,10 @@ def test_traction_kernel_equals_the_python_functions() -> None:
 
 class PythonTractionPipeline(Pipeline):
     """The cycle with the inverse dynamics as it was: rolling_resistance_sum_n, then
-    traction_from_rolling_sum in Python, records made by their own __init__."""
+    traction_from_rolling_sum in Python, records made by their own __init__; and every other
+    step on its Python path too (no fused calls)."""
+
+    _fast_paths = False
 
     def _traction(self, estimate: Estimate) -> TractionDemand:
         d = self._demand

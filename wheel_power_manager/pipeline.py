@@ -7,20 +7,24 @@ the caller's (``t_s``); nothing here reads time or does I/O.
 The split deployment estimates in another process: :meth:`Pipeline.step_from_estimate` (or
 :meth:`Pipeline.supply_estimate` followed by ``step(t_s, None, demand)``) runs the same cycle
 on an estimate made elsewhere.
+
+Each step has its Python form (``_accept_estimate``, ``_traction``, ``SafetyGate.apply``,
+``CycleMonitor.evaluate``) and, for the usual case, a fused compiled form
+(pipeline_kernels.py, cycle_tail.py): the estimate's intake with the inverse dynamics, and the
+gate with the monitor, one kernel call each.  A fused form that declines (odd types, wrong
+lengths, anything not finite where it matters) changes nothing and the Python form runs,
+deciding and raising as it always did; test_pipeline_fast compares the two bit for bit.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
-import numpy.typing as npt
 
-from .allocation import AllocatorSettings, build_problem, make_allocator
+from .allocation import build_problem, make_allocator
 from .core.dynamics import TractionDemand, cycle_traction
-from .core.efficiency import MobilityIndices, PowerBalance
-from .core.jit import kernel
 from .core.terrain import TerrainSpec
 from .core.types import (
     AllocationProblem,
@@ -33,6 +37,7 @@ from .core.types import (
     new_record,
 )
 from .core.vehicle import FloatArray, VehicleParams
+from .cycle_tail import CycleTail, traction_fast, traction_record
 from .diagnostics import (
     ALLOCATION_LEVEL,
     ERROR,
@@ -42,79 +47,43 @@ from .diagnostics import (
     DeferredDiagnostic,
     Diagnostic,
     allocator_diagnostic,
-    build_diagnostics,
 )
 from .errors import InputError, WpmError
-from .estimation import EstimatorSettings, WheelStateEstimator
+from .estimation import WheelStateEstimator
 from .estimation.fallback import prior_estimate
 from .monitor import CycleMonitor
+from .pipeline_kernels import (
+    ACCEPT_BAD_ESTIMATE,
+    ACCEPT_BAD_SPEEDS,
+    ACCEPT_FRESH,
+    accept_and_traction,
+    accept_kernel,
+    usable_wheel_speeds,
+)
+from .pipeline_types import CycleOutput, PipelineSettings
 from .safety import GateSettings, SafetyGate
+
+__all__ = ["CycleOutput", "Pipeline", "PipelineSettings", "usable_wheel_speeds"]
 
 # The usual cycle's diagnostics are the same every time: one immutable record each.
 _ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
 _GATE_OK = Diagnostic("safety_gate", OK, "torque enabled")
 _F64 = np.dtype(np.float64)
 _BOOL = np.dtype(np.bool_)
-
-
-@dataclass(frozen=True)
-class PipelineSettings:
-    strategy: str = "optimal"
-    control_rate_hz: float = 100.0
-    #: wheel states older than this many control periods are stale
-    stale_wheel_periods: float = 5.0
-    #: a demand older than this is stale, s
-    stale_demand_s: float = 0.5
-    #: True when the commands reach the wheels (vehicle, simulator): the last command is
-    #: then the estimator's applied torque where nothing is measured.  False for open-loop
-    #: replay, where the recorded wheels never saw our commands: only measured torques count.
-    closed_loop: bool = True
-    estimator: EstimatorSettings | None = None
-    allocator: AllocatorSettings | None = None
-    gate: GateSettings | None = None
-
-    def __post_init__(self) -> None:
-        for name in ("control_rate_hz", "stale_wheel_periods", "stale_demand_s"):
-            val = getattr(self, name)
-            if not (np.isfinite(val) and val > 0.0):
-                raise InputError(f"PipelineSettings.{name} must be finite and > 0, got {val}")
-
-
-@dataclass(frozen=True)
-class CycleOutput:
-    t_s: float
-    estimate: Estimate
-    traction: TractionDemand
-    allocation: AllocationResult
-    command: TorqueCommand
-    #: power balance of what is commanded now, with the estimated slips
-    balance: PowerBalance
-    mobility: MobilityIndices
-    #: g/km (fuel) or Wh/km (electric); NaN at standstill
-    consumption_per_km: float
-    #: the cycle's diagnostics as made (some not formatted yet): read :attr:`diagnostics`
-    #: or :attr:`diagnostic_levels`
-    diagnostic_parts: tuple[Diagnostic | DeferredDiagnostic, ...] = field(
-        default=(), repr=False, compare=False)
-
-    @property
-    def diagnostics(self) -> tuple[Diagnostic, ...]:
-        """The cycle's statuses, in the order they arose (built on first read, then kept)."""
-        built: tuple[Diagnostic, ...] | None = self.__dict__.get("_diagnostics")
-        if built is None:
-            built = build_diagnostics(self.diagnostic_parts)
-            object.__setattr__(self, "_diagnostics", built)  # a cache, not a field
-        return built
-
-    @property
-    def diagnostic_levels(self) -> tuple[tuple[str, int], ...]:
-        """(name, level) of each of :attr:`diagnostics`, in order, without formatting any
-        message: what a recorder watching for level changes needs every cycle."""
-        return tuple([(p.name, p.level) for p in self.diagnostic_parts])
+#: stands in for the wheel speeds when none are known (the kernels do not read it then)
+_NO_SPEEDS = np.zeros(0)
+# new_record written out in the cycle (see cycle_tail.py)
+_new = object.__new__
+_set = object.__setattr__
 
 
 class Pipeline:
     """The product's control cycle for one vehicle on one (prior) terrain."""
+
+    #: the cycle's fused calls (pipeline_kernels, cycle_tail.py); False runs every step's Python
+    #: path (_accept_estimate, _traction, SafetyGate.apply, CycleMonitor.evaluate), which
+    #: the tests compare them with
+    _fast_paths = True
 
     def __init__(self, vehicle: VehicleParams, terrain: TerrainSpec,
                  settings: PipelineSettings | None = None) -> None:
@@ -152,6 +121,24 @@ class Pipeline:
             normal_load_n=self._prior.normal_load_n, friction=self._prior.friction_peak,
             tire_b=terrain.tire_b, tire_c=terrain.tire_c, tire_e=terrain.tire_e,
             rolling_radius_m=self._prior.rolling_radius_m)
+        b = self._problem_base
+        self._problem_consts = (b.tire_b, b.tire_c, b.tire_e, b.efficiency_positive,
+                                b.efficiency_negative, b.max_torque_nm, b.min_torque_nm,
+                                b.max_power_w, b.y_m)
+        # Constant per cycle (the settings are fixed: the estimator, the allocator and the
+        # gate were built from them), so worked out once, as the cycle did each time.
+        st = self.settings
+        self._period = 1.0 / st.control_rate_hz
+        self._stale_wheel_s = st.stale_wheel_periods * (1.0 / st.control_rate_hz)
+        self._stale_demand_s = st.stale_demand_s
+        self._closed_loop = st.closed_loop
+        self._vehicle_consts = np.array([vehicle.mass_kg, vehicle.rotating_mass_factor,
+                                         vehicle.air_density_kgpm3, vehicle.drag_area_m2,
+                                         vehicle.yaw_inertia_kgm2], dtype=float)
+        self._vehicle_consts.setflags(write=False)
+        self._tail = CycleTail(self._monitor, self._n)
+        self._step_settings: GateSettings | None = None
+        self._step_key: tuple[float, float] | None = None
 
     @property
     def period_s(self) -> float:
@@ -170,10 +157,17 @@ class Pipeline:
         sensor data (the watchdog); the cycle runs on the newest estimate."""
         diags = self._take_inputs(t_s, demand)
         if frame is not None:
-            applied = self.gate.last_torque_nm if self.settings.closed_loop else None
+            applied = self.gate.last_torque_nm if self._closed_loop else None
             estimate = self.estimator.step(frame, applied_torque_nm=applied)
-            self._accept_estimate(frame.t_s, estimate, frame.wheel_speed_radps)
-        return self._cycle(t_s, diags)
+            speeds = frame.wheel_speed_radps
+            accepted = False
+            traction = None
+            if self._fast_paths:  # the inverse dynamics in the same call
+                accepted, traction = self._accept_fast(frame.t_s, estimate, speeds, True)
+            if not accepted:
+                self._accept_estimate(frame.t_s, estimate, speeds)
+            return self._cycle(t_s, diags, traction)
+        return self._cycle(t_s, diags, None)
 
     def supply_estimate(self, t_s: float, estimate: Estimate,
                         wheel_speed_radps: FloatArray | None = None) -> None:
@@ -188,6 +182,10 @@ class Pipeline:
         """
         if not math.isfinite(t_s):
             raise InputError(f"Pipeline.supply_estimate: t_s is not finite ({t_s})")
+        # float64 (and bool) arrays, the usual case, are checked and taken in one kernel
+        # call; anything else is converted below first.
+        if self._fast_paths and self._accept_fast(t_s, estimate, wheel_speed_radps, False)[0]:
+            return
         # The compiled stages take float64 (and bool) arrays only: anything else that came
         # in (float32 from a recording, integers, lists) is converted once here.
         e = estimate
@@ -228,8 +226,10 @@ class Pipeline:
             self._take_demand(t_s, demand, diags)
         return diags
 
-    def _cycle(self, t_s: float, diags: list[Diagnostic | DeferredDiagnostic]) -> CycleOutput:
-        """Everything after the estimator: inverse dynamics, allocation, gate, monitor."""
+    def _cycle(self, t_s: float, diags: list[Diagnostic | DeferredDiagnostic],
+               traction: TractionDemand | None) -> CycleOutput:
+        """Everything after the estimator: inverse dynamics (``traction`` when already made
+        on this cycle's estimate and demand), allocation, gate, monitor."""
         estimate = self._estimate
         if estimate is None:
             # Nothing heard yet: the prior (standstill, static loads, no wheel valid).  The
@@ -240,27 +240,37 @@ class Pipeline:
             self._new_estimate = False
             diags.append(Diagnostic("estimator", WARN, "; ".join(estimate.warnings))
                          if estimate.warnings else _ESTIMATOR_OK)
-        settings = self.settings
-        # (period_s inline: the same 1 / rate)
-        wheel_fresh = (t_s - self._wheel_rx_t_s
-                       <= settings.stale_wheel_periods * (1.0 / settings.control_rate_hz))
-        demand_fresh = (t_s - self._demand_rx_t_s) <= settings.stale_demand_s
+        wheel_fresh = (t_s - self._wheel_rx_t_s) <= self._stale_wheel_s
+        demand_fresh = (t_s - self._demand_rx_t_s) <= self._stale_demand_s
 
-        traction = self._traction(estimate)
+        fast = self._fast_paths
+        if traction is None and fast:
+            traction = traction_fast(self._f, self._vehicle_consts, self._demand, estimate)
+        if traction is None:  # something not finite or not a float: raises as it did
+            traction = self._traction(estimate)
         allocation = self._allocate(estimate, traction, diags)
-        command = self.gate.apply(t_s, allocation.torque_nm, wheel_fresh=wheel_fresh,
-                                  demand_fresh=demand_fresh, wheel_speed_radps=self._wheel_speed)
+        speeds = self._wheel_speed
+        tail = (self._tail.run(self.gate, t_s, allocation.torque_nm, speeds, estimate,
+                               traction.resistance_n, wheel_fresh, demand_fresh)
+                if fast else None)
+        if tail is None:
+            command = self.gate.apply(t_s, allocation.torque_nm, wheel_fresh=wheel_fresh,
+                                      demand_fresh=demand_fresh, wheel_speed_radps=speeds)
+            balance, mobility, consumption = self._monitor.evaluate(
+                estimate, command.torque_nm, traction.resistance_n, self.gate.max_torque_view)
+        else:
+            command, balance, mobility, consumption = tail
         if command.safe_state:
             level = STALE if not (wheel_fresh and demand_fresh) else ERROR
             diags.append(Diagnostic("safety_gate", level, "; ".join(command.reasons)))
         else:
             diags.append(_GATE_OK)
-        balance, mobility, consumption = self._monitor.evaluate(
-            estimate, command.torque_nm, traction.resistance_n, self.gate.max_torque_view)
-        return new_record(CycleOutput, {
+        out = _new(CycleOutput)
+        _set(out, "__dict__", {
             "t_s": t_s, "estimate": estimate, "traction": traction, "allocation": allocation,
             "command": command, "balance": balance, "mobility": mobility,
             "consumption_per_km": consumption, "diagnostic_parts": tuple(diags)})
+        return out
 
     def _take_demand(self, t_s: float, demand: Demand,
                      diags: list[Diagnostic | DeferredDiagnostic]) -> None:
@@ -274,6 +284,42 @@ class Pipeline:
         # Freshness is judged on arrival time, on our clock: the sender's stamp may come
         # from another clock.
         self._demand_rx_t_s = t_s
+
+    def _accept_fast(self, rx_t_s: float, estimate: Estimate,
+                     wheel_speed_radps: FloatArray | None, with_traction: bool
+                     ) -> tuple[bool, TractionDemand | None]:
+        """:meth:`_accept_estimate` in one kernel call for float64 (and bool) arrays, with
+        the inverse dynamics on it and the current demand when ``with_traction`` (None where
+        that declines).  (False, None), with nothing changed, for anything else: the caller
+        converts and takes :meth:`_accept_estimate`."""
+        e = estimate
+        has_speeds = wheel_speed_radps is not None
+        speeds = _NO_SPEEDS if wheel_speed_radps is None else wheel_speed_radps
+        usable = np.empty(self._n)
+        d = self._demand
+        try:
+            if with_traction:
+                v = accept_and_traction(
+                    e.slip, e.normal_load_n, e.rolling_radius_m, e.friction_peak,
+                    e.wheel_valid, has_speeds, speeds, usable, self._f, e.speed_mps,
+                    d.accel_x_mps2 if d is not None else 0.0, e.grade_rad,
+                    d.yaw_accel_radps2 if d is not None else 0.0, self._vehicle_consts)
+                code = int(v[0])
+            else:
+                code = accept_kernel(e.slip, e.normal_load_n, e.rolling_radius_m,
+                                     e.friction_peak, e.wheel_valid, has_speeds, speeds, usable)
+        except TypeError:  # the dispatch refused the types: nothing ran
+            return False, None
+        if code == ACCEPT_BAD_ESTIMATE:
+            raise InputError(f"estimate: per-wheel arrays must have {self._n} values")
+        self._estimate = estimate
+        self._new_estimate = True
+        if code == ACCEPT_FRESH:
+            self._wheel_rx_t_s = rx_t_s
+            self._wheel_speed = usable
+        elif code == ACCEPT_BAD_SPEEDS:
+            raise InputError(f"{speeds.shape} wheel speeds for {self._n} wheels")
+        return True, traction_record(d, v, 1) if with_traction else None
 
     def _accept_estimate(self, rx_t_s: float, estimate: Estimate,
                          wheel_speed_radps: FloatArray | None) -> None:
@@ -317,22 +363,32 @@ class Pipeline:
         yaw = None
         if d is not None and (d.yaw_moment_nm is not None or d.yaw_accel_radps2 != 0.0):
             yaw = float(traction.yaw_moment_nm)
-        base = self._problem_base
+        tire_b, tire_c, tire_e, eta_pos, eta_neg, t_max, t_min, p_max, y_m = \
+            self._problem_consts
+        gate = self.gate
+        # The gate's rate step for our period, as step_up_view makes it, checked by its key
+        # (the settings, the limits or another caller's period change it).
+        st = gate.settings
+        if st is not self._step_settings:
+            self._step_settings = st
+            self._step_key = (min(max(self._period, 0.0), st.max_dt_s), st.ramp_up_time_s)
+        step = (gate._step_up if gate._step_up_key == self._step_key
+                else gate.step_up_view(self._period))
         # The estimate's arrays go in as they are (the allocator copies what it stages and
         # writes into none of them; a non-float64 array is converted when staged), and the
         # record is made with new_record: AllocationProblem's __init__ alone costs 6.5 µs.
-        problem = new_record(AllocationProblem, {
+        # The rate step is the gate's own array (replaced, never written, when it changes).
+        problem = _new(AllocationProblem)
+        _set(problem, "__dict__", {
             "speed_mps": float(estimate.speed_mps),
             "required_force_n": float(traction.total_force_n),
             "normal_load_n": estimate.normal_load_n, "friction": estimate.friction_peak,
-            "tire_b": base.tire_b, "tire_c": base.tire_c, "tire_e": base.tire_e,
+            "tire_b": tire_b, "tire_c": tire_c, "tire_e": tire_e,
             "rolling_radius_m": estimate.rolling_radius_m,
-            "efficiency_positive": base.efficiency_positive,
-            "efficiency_negative": base.efficiency_negative,
-            "max_torque_nm": base.max_torque_nm, "min_torque_nm": base.min_torque_nm,
-            "max_power_w": base.max_power_w, "y_m": base.y_m, "yaw_moment_nm": yaw,
-            "previous_torque_nm": self.gate.last_torque_nm,
-            "max_torque_step_nm": self.gate.max_step_up_nm(self.period_s),
+            "efficiency_positive": eta_pos, "efficiency_negative": eta_neg,
+            "max_torque_nm": t_max, "min_torque_nm": t_min, "max_power_w": p_max, "y_m": y_m,
+            "yaw_moment_nm": yaw, "previous_torque_nm": gate._last.copy(),
+            "max_torque_step_nm": step,
             "wheel_speed_radps": self._wheel_speed})
         try:
             result = self.allocator.allocate(problem)
@@ -357,23 +413,3 @@ class Pipeline:
             (result, key, self.vehicle.wheel_names, self._saturated_text)))
         return result
 
-
-_IN = "Array(float64, 1, 'A', readonly=True)"
-
-
-@kernel(f"boolean({_IN}, Array(boolean, 1, 'A', readonly=True), float64[:])")
-def usable_wheel_speeds(speed_radps: npt.NDArray[np.float64], valid: npt.NDArray[np.bool_],
-                        out_radps: npt.NDArray[np.float64]) -> bool:
-    """``out_radps`` = the speeds with 0 where not finite (what the gate and the allocator
-    get); True when at least one wheel has a finite speed and a valid state, i.e. when the
-    wheel states count as fresh."""
-    n = out_radps.shape[0]
-    if speed_radps.shape[0] != n or valid.shape[0] != n:
-        raise InputError("usable_wheel_speeds: one speed and one flag per wheel needed")
-    any_usable = False
-    for i in range(n):
-        w = speed_radps[i]
-        finite = np.isfinite(w)
-        out_radps[i] = w if finite else 0.0
-        any_usable = any_usable or (finite and valid[i])
-    return any_usable

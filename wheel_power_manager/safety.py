@@ -80,6 +80,15 @@ class SafetyGate:
         # Full scale for the rate limits: the larger of the two directions per wheel.
         self._full_scale = np.maximum(np.maximum(hi, -lo), 1e-9)
         self._step_up_key = None
+        self._pack_limits()
+
+    def _pack_limits(self) -> None:
+        # The per-wheel limits as one block (rows: min, max, full scale, max power) for the
+        # control cycle's fused gate call (pipeline_kernels.tail_kernel: one array argument
+        # instead of four); remade whenever one of them changes, never edited.
+        block = np.stack([self._min, self._max, self._full_scale, self._max_power_w])
+        block.setflags(write=False)
+        self._limits = block
 
     def set_rates(self, ramp_up_time_s: float, ramp_down_time_s: float) -> None:
         """Change the rate limits at run time (validated like :class:`GateSettings`)."""
@@ -93,6 +102,7 @@ class SafetyGate:
         if p.shape != (self._n,) or not np.all(np.isfinite(p)) or np.any(p <= 0.0):
             raise InputError(f"power limits need {self._n} finite values > 0")
         self._max_power_w = p.copy()
+        self._pack_limits()
 
     @property
     def max_power_w(self) -> FloatArray:
@@ -122,6 +132,17 @@ class SafetyGate:
             self._step_up = self._full_scale * dt / self.settings.ramp_up_time_s
             self._step_up_key = key
         return self._step_up.copy()
+
+    def step_up_view(self, dt_s: float) -> FloatArray:
+        """:meth:`max_step_up_nm` without the copy, for the control cycle's allocation
+        problem: the array is replaced, never written into, when the period, the rate or the
+        limits change (the allocators write into no problem array)."""
+        dt = min(max(dt_s, 0.0), self.settings.max_dt_s)
+        key = (dt, self.settings.ramp_up_time_s)
+        if key != self._step_up_key:
+            self._step_up = self._full_scale * dt / self.settings.ramp_up_time_s
+            self._step_up_key = key
+        return self._step_up
 
     # -- e-stop ------------------------------------------------------------------------------
     def set_emergency_stop(self, active: bool, reason: str = "") -> None:

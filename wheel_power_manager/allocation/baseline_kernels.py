@@ -29,10 +29,16 @@ from .cycle_kernels import (
     I_R,
     I_TMAX,
     I_TMIN,
+    N_BPART,
+    N_INPUT,
     SPEED_EPS_MPS,
+    STAGE_BAD_SHAPE,
+    STAGE_OK,
     bound_parts,
     power_bounds,
+    stage_problem,
 )
+from .result_kernels import result_quantities
 
 F64 = npt.NDArray[np.float64]
 
@@ -44,6 +50,10 @@ _NEWTON_ITERATIONS = 40
 #: the locked driveline's slips stay this fraction below the peak (stable branch)
 _LOCKED_PEAK_MARGIN = 1e-6
 _LOCKED_BISECTIONS = 60
+#: rows of baseline_allocate's work block: the staged input, the bound parts, the bounds
+N_WORK = N_INPUT + N_BPART + 2
+#: baseline_allocate's first value when the split is not finite (after STAGE_*)
+BASELINE_NOT_FINITE = 3
 
 
 def _solve_phi(target: float, e: float) -> float:
@@ -281,3 +291,48 @@ def baseline_cycle(kind: int, inp: F64, peak_margin: float, has_rate: bool, spee
         locked_split(inp, demand, has_speeds, wheel_speed, force, slip)
     return settle(inp, bnd, speed, force, slip)
 
+
+
+_F = "float64[:]"
+
+
+@kernel(f"UniTuple(float64, 10)(float64, float64, float64, boolean, {_F}, {_F}, {_F}, {_F}, "
+        f"{_F}, {_F}, {_F}, {_F}, {_F}, {_F}, {_F}, {_F}, boolean, {_F}, {_F}, float64[:, :], "
+        f"int64, float64, float64, boolean, {_F}, {_F}, {_F}, {_F}, boolean[:])")
+def baseline_allocate(speed: float, demand: float, yaw_moment: float, has_yaw: bool,
+                      load: F64, friction: F64, b: F64, c: F64, e: F64, radius: F64,
+                      eta_pos: F64, eta_neg: F64, max_torque: F64, min_torque: F64,
+                      max_power: F64, y: F64, has_rate: bool, prev: F64, step: F64, work: F64,
+                      kind: int, peak_margin: float, saturation_fraction: float,
+                      has_speeds: bool, wheel_speed: F64, force: F64, slip: F64,
+                      torque: F64, saturated: npt.NDArray[np.bool_]) -> tuple[float, ...]:
+    """A baseline's whole cycle, fused_kernels.staged_baseline_cycle with its arrays packed
+    (a kernel call costs ~0.1 µs per array argument): cycle_kernels.stage_problem (its
+    arguments in its order, the staged block being rows [0, N_INPUT) of ``work``), then, on
+    STAGE_OK, :func:`baseline_cycle` (bound parts and bounds in the next N_BPART and 2 rows)
+    and result_kernels.result_quantities into ``force``, ``slip``, ``torque`` and
+    ``saturated`` (one entry per wheel each).  Returns (code, then result_quantities' nine
+    values): the staging code (STAGE_BAD_SHAPE for wheel speeds or outputs of another
+    length, BASELINE_NOT_FINITE for a split that is not finite) and NaN where that is not
+    STAGE_OK."""
+    nan = np.nan
+    inp = work[:N_INPUT]
+    bparts = work[N_INPUT:N_INPUT + N_BPART]
+    bnd = work[N_INPUT + N_BPART:]
+    code = stage_problem(speed, demand, yaw_moment, has_yaw, load, friction, b, c, e, radius,
+                         eta_pos, eta_neg, max_torque, min_torque, max_power, y, has_rate,
+                         prev, step, inp)
+    if code == STAGE_OK and has_speeds and wheel_speed.shape[0] != inp.shape[1]:
+        code = STAGE_BAD_SHAPE
+    n = inp.shape[1]
+    if code == STAGE_OK and (force.shape[0] != n or slip.shape[0] != n
+                             or torque.shape[0] != n or saturated.shape[0] != n):
+        code = STAGE_BAD_SHAPE
+    if code != STAGE_OK:
+        return float(code), nan, nan, nan, nan, nan, nan, nan, nan, nan
+    if not baseline_cycle(kind, inp, peak_margin, has_rate, speed, demand, has_speeds,
+                          wheel_speed, bparts, bnd, force, slip):
+        return float(BASELINE_NOT_FINITE), nan, nan, nan, nan, nan, nan, nan, nan, nan
+    q = result_quantities(inp, speed, demand, force, slip, bnd, saturation_fraction, torque,
+                          saturated)
+    return float(STAGE_OK), q[0], q[1], q[2], q[3], q[4], q[5], q[6], q[7], q[8]

@@ -2,11 +2,13 @@
 differentials (equal torque), a fixed load-proportional split, and a locked driveline (wheel
 speeds tied by the kinematics, forces follow and can be negative: circulating power).
 
-A cycle is three kernel calls on work arrays allocated once: staging and checking the
-problem (staging.stage), the bounds, the split and its clipping onto the bounds and the power
-limit (baseline_kernels.baseline_cycle), and the result's quantities
-(result_kernels.result_quantities, the numbers of result.build_result).  The replay runs a
-baseline beside the optimal allocator every cycle, so it must cost no more than the optimum.
+A cycle is one kernel call on a work block allocated once (baseline_kernels.baseline_allocate):
+staging and checking the problem (cycle_kernels.stage_problem), the bounds, the split and its
+clipping onto the bounds and the power limit (baseline_kernels.baseline_cycle), and the
+result's quantities (result_kernels.result_quantities, the numbers of result.build_result).
+A problem it declines takes those steps one by one (staging.stage first), which decide as
+they always did.  The replay runs a baseline beside the optimal allocator every cycle, so it
+must cost no more than the optimum.
 """
 
 from __future__ import annotations
@@ -15,18 +17,27 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..core.types import AllocationProblem, AllocationResult, AllocationStatus, new_record
+from ..core.types import AllocationProblem, AllocationResult, AllocationStatus
 from ..errors import InputError
-from .baseline_kernels import EQUAL_TORQUE, LOAD_PROPORTIONAL, LOCKED, baseline_cycle
+from .baseline_kernels import (
+    EQUAL_TORQUE,
+    LOAD_PROPORTIONAL,
+    LOCKED,
+    N_WORK,
+    baseline_allocate,
+    baseline_cycle,
+)
 from .cycle_kernels import N_BPART, N_INPUT, STAGE_BAD_NUMBER, STAGE_BAD_SHAPE, STAGE_OK
-from .fused_kernels import staged_baseline_cycle
 from .problem import check_structure, describe_bad_numbers
 from .result import fallback_result
 from .result_kernels import result_quantities
 from .settings import AllocatorSettings
-from .staging import rate_inputs, stage
+from .staging import stage
 
 _NO_SPEEDS = np.zeros(0)
+# core.types.new_record written out (the call is a fifth of the record's cost)
+_new = object.__new__
+_set = object.__setattr__
 
 
 class _Baseline:
@@ -40,9 +51,12 @@ class _Baseline:
             raise ValueError("n_wheels must be ≥ 1")
         self._n = n_wheels
         self._s = settings or AllocatorSettings()
-        self._inp = np.zeros((N_INPUT, n_wheels))
-        self._bparts = np.zeros((N_BPART, n_wheels))
-        self._bnd = np.zeros((2, n_wheels))
+        # One work block for the fused call (baseline_kernels.baseline_allocate); the
+        # step-by-step path works on the same rows.
+        self._work = np.zeros((N_WORK, n_wheels))
+        self._inp = self._work[:N_INPUT]
+        self._bparts = self._work[N_INPUT:N_INPUT + N_BPART]
+        self._bnd = self._work[N_INPUT + N_BPART:]
 
     def reset(self) -> None:
         """Baselines keep no state."""
@@ -52,7 +66,13 @@ class _Baseline:
         # (bad numbers, lengths or types, a split that is not finite) takes the step-by-step
         # path, which stages it again and decides as it always did.
         p = problem
-        has_rate, prev, step = rate_inputs(p)
+        prev = p.previous_torque_nm
+        step = p.max_torque_step_nm
+        if prev is None or step is None:  # (staging.rate_inputs)
+            has_rate = False
+            prev = step = _NO_SPEEDS
+        else:
+            has_rate = True
         w = p.wheel_speed_radps
         mz = p.yaw_moment_nm
         n = self._n
@@ -64,21 +84,18 @@ class _Baseline:
         try:
             speed = float(p.speed_mps)
             demand = float(p.required_force_n)
-            (code, total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
-             p_mu) = staged_baseline_cycle(
+            q = baseline_allocate(
                 speed, demand, 0.0 if mz is None else float(mz), mz is not None,
                 p.normal_load_n, p.friction, p.tire_b, p.tire_c, p.tire_e, p.rolling_radius_m,
                 p.efficiency_positive, p.efficiency_negative, p.max_torque_nm,
-                p.min_torque_nm, p.max_power_w, p.y_m, has_rate, prev, step, self._inp,
+                p.min_torque_nm, p.max_power_w, p.y_m, has_rate, prev, step, self._work,
                 self._kind, s.peak_margin, s.saturation_fraction, w is not None,
-                _NO_SPEEDS if w is None else w,
-                self._bparts, self._bnd, force, slip, torque, saturated)
+                _NO_SPEEDS if w is None else w, force, slip, torque, saturated)
         except (TypeError, ValueError):  # the dispatch refused the types: nothing ran
             return self._allocate_stepwise(problem)
-        if code != STAGE_OK:
+        if q[0] != STAGE_OK:
             return self._allocate_stepwise(problem)
-        return self._result(problem, demand, force, slip, torque, saturated, total, yaw, p_in,
-                            slip_loss, source, eta_slip, eta_drl, p_x, p_mu)
+        return self._result(problem, demand, force, slip, torque, saturated, q)
 
     def _allocate_stepwise(self, problem: AllocationProblem) -> AllocationResult:
         code = stage(problem, self._inp)
@@ -109,23 +126,23 @@ class _Baseline:
             return fallback_result(problem, s, f"{self.name}: non-finite result")
         torque = np.empty(n)
         saturated = np.empty(n, dtype=bool)
-        (total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x,
-         p_mu) = result_quantities(self._inp, speed, demand, force, slip, self._bnd,
-                                   s.saturation_fraction, torque, saturated)
-        return self._result(problem, demand, force, slip, torque, saturated, total, yaw, p_in,
-                            slip_loss, source, eta_slip, eta_drl, p_x, p_mu)
+        q = result_quantities(self._inp, speed, demand, force, slip, self._bnd,
+                              s.saturation_fraction, torque, saturated)
+        return self._result(problem, demand, force, slip, torque, saturated, (STAGE_OK, *q))
 
     def _result(self, problem: AllocationProblem, demand: float, force: np.ndarray,
-                slip: np.ndarray, torque: np.ndarray, saturated: np.ndarray, total: float,
-                yaw: float, p_in: float, slip_loss: float, source: float, eta_slip: float,
-                eta_drl: float, p_x: float, p_mu: float) -> AllocationResult:
+                slip: np.ndarray, torque: np.ndarray, saturated: np.ndarray,
+                q: tuple[float, ...]) -> AllocationResult:
+        """The record; ``q``: a code, then result_kernels.result_quantities' nine values."""
+        _, total, yaw, p_in, slip_loss, source, eta_slip, eta_drl, p_x, p_mu = q
         s = self._s
         short = demand - total
         tol = s.force_residual_abs_n + 1e-4 * abs(demand)
         short_of_demand = abs(short) > tol
         mz = problem.yaw_moment_nm
-        # new_record: AllocationResult's own __init__ costs 6.5 µs here.
-        return new_record(AllocationResult, {
+        # new_record written out: AllocationResult's own __init__ costs 6.5 µs here.
+        result = _new(AllocationResult)
+        _set(result, "__dict__", {
             "status": (AllocationStatus.SATURATED if short_of_demand
                        else AllocationStatus.BASELINE),
             "torque_nm": torque, "force_n": force, "slip": slip, "total_force_n": total,
@@ -137,6 +154,7 @@ class _Baseline:
             "p_x": p_x, "p_mu": p_mu,
             "message": (f"{self.name}: cannot deliver {short:.1f} N of the demand"
                         if short_of_demand else "")})
+        return result
 
 
 class EqualTorqueAllocator(_Baseline):

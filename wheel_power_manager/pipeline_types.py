@@ -1,0 +1,73 @@
+"""The records of the control cycle (pipeline.py, which re-exports them): its settings and
+what one cycle produces."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .allocation import AllocatorSettings
+from .core.dynamics import TractionDemand
+from .core.efficiency import MobilityIndices, PowerBalance
+from .core.types import AllocationResult, Estimate, TorqueCommand
+from .diagnostics import DeferredDiagnostic, Diagnostic, build_diagnostics
+from .errors import InputError
+from .estimation import EstimatorSettings
+from .safety import GateSettings
+
+
+@dataclass(frozen=True)
+class PipelineSettings:
+    strategy: str = "optimal"
+    control_rate_hz: float = 100.0
+    #: wheel states older than this many control periods are stale
+    stale_wheel_periods: float = 5.0
+    #: a demand older than this is stale, s
+    stale_demand_s: float = 0.5
+    #: True when the commands reach the wheels (vehicle, simulator): the last command is
+    #: then the estimator's applied torque where nothing is measured.  False for open-loop
+    #: replay, where the recorded wheels never saw our commands: only measured torques count.
+    closed_loop: bool = True
+    estimator: EstimatorSettings | None = None
+    allocator: AllocatorSettings | None = None
+    gate: GateSettings | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("control_rate_hz", "stale_wheel_periods", "stale_demand_s"):
+            val = getattr(self, name)
+            if not (np.isfinite(val) and val > 0.0):
+                raise InputError(f"PipelineSettings.{name} must be finite and > 0, got {val}")
+
+
+@dataclass(frozen=True)
+class CycleOutput:
+    t_s: float
+    estimate: Estimate
+    traction: TractionDemand
+    allocation: AllocationResult
+    command: TorqueCommand
+    #: power balance of what is commanded now, with the estimated slips
+    balance: PowerBalance
+    mobility: MobilityIndices
+    #: g/km (fuel) or Wh/km (electric); NaN at standstill
+    consumption_per_km: float
+    #: the cycle's diagnostics as made (some not formatted yet): read :attr:`diagnostics`
+    #: or :attr:`diagnostic_levels`
+    diagnostic_parts: tuple[Diagnostic | DeferredDiagnostic, ...] = field(
+        default=(), repr=False, compare=False)
+
+    @property
+    def diagnostics(self) -> tuple[Diagnostic, ...]:
+        """The cycle's statuses, in the order they arose (built on first read, then kept)."""
+        built: tuple[Diagnostic, ...] | None = self.__dict__.get("_diagnostics")
+        if built is None:
+            built = build_diagnostics(self.diagnostic_parts)
+            object.__setattr__(self, "_diagnostics", built)  # a cache, not a field
+        return built
+
+    @property
+    def diagnostic_levels(self) -> tuple[tuple[str, int], ...]:
+        """(name, level) of each of :attr:`diagnostics`, in order, without formatting any
+        message: what a recorder watching for level changes needs every cycle."""
+        return tuple([(p.name, p.level) for p in self.diagnostic_parts])
