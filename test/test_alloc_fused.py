@@ -178,7 +178,10 @@ def test_fused_prepare_and_start_equals_the_separate_kernels(
 
     rng = np.random.default_rng(47)
     cfg = AllocatorSettings(structured_start=structured)
-    fused, separate = OptimalAllocator(N, cfg), OptimalAllocator(N, cfg)
+    # The Python SQP loop (qp.py), where prepare_and_start is looked up per pass: not the
+    # compiled cycle (native_kernels.py), which calls the fused kernel directly.
+    fused = OptimalAllocator(N, cfg, use_native=False)
+    separate = OptimalAllocator(N, cfg, use_native=False)
     calls.update(start=0, after=0)
     prob = _problem(rng)
     for k in range(300):

@@ -11,6 +11,10 @@ What the calls cost here (8 wheels, CPU): ``update_data_vec`` 3 µs; ``update_da
 new ``P_x`` 20 µs, because OSQP then rescales the data and refactors the KKT matrix; one
 ADMM iteration ~1.2 µs.  So the allocator updates ``P`` only when the curvatures moved
 enough to matter (qp.py).
+
+When the installed osqp exports its C API, the allocator uses osqp_native.NativeOsqp
+instead (the same C calls, made from compiled code); this workspace remains the path for
+``use_native=False`` and for an osqp whose C API is not usable that way.
 """
 
 from __future__ import annotations

@@ -2,14 +2,19 @@
 exact per-wheel loss, iterated inside the cycle until the model agrees with the loss.
 
 The QP's layout is in qp_layout.py; the per-wheel work around each QP runs as compiled
-kernels (sqp_kernels.py and the modules it builds on) on work arrays allocated once here, so a
-cycle is a handful of kernel calls plus OSQP's update and solve.
+kernels (sqp_kernels.py and the modules it builds on) on work arrays allocated once here.
+When osqp exports its C API (osqp_native.py), an ordinary cycle is one kernel call that
+calls OSQP too (native_kernels.py, driven by native_path.py), and the loop in ``_solve``
+below is its reference and the path of everything the kernel hands back; else ``_solve``
+runs every cycle on the pybind workspace (osqp_workspace.py).
 
 The loss is proportional to V_x (the tyre's slip depends on the force only), so the cost is
 the loss divided by the speed: the split is well defined down to standstill.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +33,33 @@ from .cycle_kernels import (
 )
 from .fused_kernels import prepare_and_start, staged_setup_cycle
 from .model_kernels import M_NEG_CURV, M_POS_CURV, M_SLIP, N_CONST, N_MODEL, evaluate_model
+from .native_kernels import (
+    C_ABS_TOL,
+    C_BOUND_TOL,
+    C_GAP_TOL,
+    C_ITER_TOL,
+    C_MAX_RELIN,
+    C_PEAK_MARGIN,
+    C_REL_TOL,
+    C_SAT_FRACTION,
+    C_STRUCTURED,
+    C_YAW_WEIGHT,
+    N_EVENT,
+    N_WORK,
+    W_BND,
+    W_BPARTS,
+    W_CON,
+    W_F,
+    W_LAST_F,
+    W_LAST_M,
+    W_M,
+    W_SCRATCH,
+    W_Y_CACHE,
+    W_YHAT,
+    vec_layout,
+)
+from .native_path import far_text, run_native
+from .osqp_native import NativeOsqp, NativeUnavailableError
 from .osqp_workspace import OsqpWorkspace
 from .problem import check_structure, describe_bad_numbers, power_safe_forces
 from .qp_layout import qp_layout
@@ -47,46 +79,72 @@ class OptimalAllocator:
     name = "optimal"
 
     def __init__(self, n_wheels: int, settings: AllocatorSettings | None = None, *,
-                 use_fast_path: bool = True) -> None:
+                 use_fast_path: bool = True, use_native: bool = True) -> None:
         if n_wheels < 1:
             raise ValueError("n_wheels must be ≥ 1")
         self._n = n = n_wheels
         self._s = s = settings or AllocatorSettings()
         layout = qp_layout(n)
         self._layout = layout
-        self._a_data = layout.a_data.copy()
-        self._y_cached = np.full(n, np.nan)  # NaN ≠ anything: the first cycle sets the row
-        self._yhat = np.zeros(n)  # the yaw row's coefficients y / y_ref, for the start
+        nv, nr, nnz = layout.n_vars, layout.n_rows, layout.a_data.shape[0]
+        # Work arrays, allocated once (kernels write into them): the per-wheel rows in one
+        # block and the QP's vectors in another, so the compiled cycle (native_kernels.py)
+        # takes each in one argument; the names below are views of them.
+        self._work = w = np.zeros((N_WORK, n))
+        n_events = max(s.max_relinearisations, 1)
+        o = vec_layout(nv, nr, nnz, n_events)
+        self._vec = v = np.zeros(o[-1])
+        self._px, self._q, self._lower, self._upper, self._x0, self._y0, self._a_data, \
+            self._xbuf, self._cfg = (v[o[k]:o[k + 1]] for k in range(9))
+        self._events = v[o[9]:o[10]].reshape(n_events, N_EVENT)
+        self._info = v[o[10]:o[11]]
+        self._a_data[:] = layout.a_data
+        self._px[:] = 1.0  # as before (qp_vectors writes it before any use)
+        self._y_cached = w[W_Y_CACHE]
+        self._y_cached[:] = np.nan  # NaN ≠ anything: the first cycle sets the row
+        self._yhat = w[W_YHAT]  # the yaw row's coefficients y / y_ref, for the start
         # Each QP starts from its structured optimum (qp_start.py), so OSQP's first
         # termination check passes: check every iteration
         # (check_termination=1).  The variables are scaled to O(1) here, and OSQP's own data
         # scaling would be recomputed on every P update (20 µs instead of 4 µs for 8
         # wheels): off.  The rho adaptation interval is fixed (a multiple of
         # check_termination by default, i.e. a refactorisation every few iterations).
-        self._solver = OsqpWorkspace(
-            layout.P, np.zeros(layout.n_vars), layout.A, np.zeros(layout.n_rows),
-            np.ones(layout.n_rows), use_fast_path=use_fast_path, verbose=False,
-            warm_starting=True, polishing=False, max_iter=s.osqp_max_iter,
+        osqp_settings: dict[str, Any] = dict(
+            verbose=False, warm_starting=True, polishing=False, max_iter=s.osqp_max_iter,
             time_limit=s.osqp_time_limit_s, eps_abs=s.osqp_eps_abs, eps_rel=s.osqp_eps_rel,
             adaptive_rho=True, adaptive_rho_interval=25, check_termination=1, scaling=0)
-        # Work arrays, allocated once (kernels write into them).
+        qp_data = (layout.P, np.zeros(nv), layout.A, np.zeros(nr), np.ones(nr))
+        # OSQP's C API called from the compiled cycle when this osqp exports it (the same C
+        # calls as the pybind workspace's, so the same numbers); else the pybind workspace.
+        self._native: NativeOsqp | None = None
+        if use_fast_path and use_native:
+            try:
+                self._native = NativeOsqp(*qp_data, **osqp_settings)
+            except NativeUnavailableError:
+                self._native = None
+        self._solver: NativeOsqp | OsqpWorkspace = (
+            self._native if self._native is not None
+            else OsqpWorkspace(*qp_data, use_fast_path=use_fast_path, **osqp_settings))
+        for key, value in ((C_PEAK_MARGIN, s.peak_margin), (C_YAW_WEIGHT, s.yaw_weight),
+                           (C_STRUCTURED, float(s.structured_start)),
+                           (C_GAP_TOL, s.relative_gap_tol),
+                           (C_MAX_RELIN, s.max_relinearisations),
+                           (C_BOUND_TOL, s.bound_tolerance_n), (C_ITER_TOL, s.iterate_tolerance),
+                           (C_ABS_TOL, s.force_residual_abs_n),
+                           (C_REL_TOL, s.force_residual_rel),
+                           (C_SAT_FRACTION, s.saturation_fraction)):
+            self._cfg[key] = value
         self._inp = np.zeros((N_INPUT, n))
-        self._con = np.zeros((N_CONST, n))
-        self._bparts = np.zeros((N_BPART, n))
-        self._f = (np.zeros(n), np.zeros(n))
-        self._m = (np.zeros((N_MODEL, n)), np.zeros((N_MODEL, n)))
-        self._bnd = (np.zeros((2, n)), np.zeros((2, n)))
-        self._px = np.ones(layout.n_vars)
-        self._q = np.zeros(layout.n_vars)
-        self._lower = np.zeros(layout.n_rows)
-        self._upper = np.zeros(layout.n_rows)
-        self._scratch = np.zeros(n)
-        self._x0 = np.zeros(layout.n_vars)
-        self._y0 = np.zeros(layout.n_rows)
+        self._con = w[W_CON:W_CON + N_CONST]
+        self._bparts = w[W_BPARTS:W_BPARTS + N_BPART]
+        self._f = (w[W_F], w[W_F + 1])
+        self._m = (w[W_M:W_M + N_MODEL], w[W_M + N_MODEL:W_M + 2 * N_MODEL])
+        self._bnd = (w[W_BND:W_BND + 2], w[W_BND + 2:W_BND + 4])
+        self._scratch = w[W_SCRATCH]
         # The last cycle's final point and its model: the next cycle starts there, and its
         # tyre-inverse Newton from that slip instead of cold.
-        self._last_f = np.zeros(n)
-        self._last_m = np.zeros((N_MODEL, n))
+        self._last_f = w[W_LAST_F]
+        self._last_m = w[W_LAST_M:W_LAST_M + N_MODEL]
         self._warm = False
 
     def reset(self) -> None:
@@ -98,6 +156,9 @@ class OptimalAllocator:
         # First the fused path (staging and the cycle's setup in one kernel call); a problem
         # that does not stage cleanly (bad numbers, lengths or types) takes the step-by-step
         # path below, which stages it again and decides as it always did.
+        if self._native is not None:
+            result = run_native(self, problem)
+            return self._allocate_stepwise(problem) if result is None else result
         setup = self._stage_and_set_up(problem)
         if setup is None:
             return self._allocate_stepwise(problem)
@@ -263,6 +324,15 @@ class OptimalAllocator:
                 break
         else:
             note += f"; not converged in {s.max_relinearisations} re-linearisations"
+        return self._conclude(problem, f1, m1, bnd, f_ref, power_ok, note, osqp_iters, solve_s,
+                              iterations)
+
+    def _conclude(self, problem: AllocationProblem, f1: np.ndarray, m1: np.ndarray,
+                  bnd: np.ndarray, f_ref: float, power_ok: bool, note: str, osqp_iters: int,
+                  solve_s: float, iterations: int) -> AllocationResult:
+        """The end of the cycle at the final point ``f1`` / ``m1`` (bounds ``bnd``): the
+        power-limit hold when it is above a limit, the final checks and the result."""
+        s = self._s
         # ``bnd`` is linearised at the final point: the power limit moves with the slip.
         if not power_ok:
             f1, m1, bnd = self._hold_power_limit(problem, f1, m1, bnd, f_ref)
@@ -289,9 +359,7 @@ class OptimalAllocator:
     @staticmethod
     def _far_message(x: np.ndarray, i: int, bnd: np.ndarray, f_ref: float) -> str:
         n = bnd.shape[1]
-        raw = (float(x[i]) - float(x[n + i])) * f_ref
-        return (f"QP result outside the bounds at wheel {i}: {raw:.1f} N not in "
-                f"[{bnd[0, i]:.1f}, {bnd[1, i]:.1f}]")
+        return far_text(i, (float(x[i]) - float(x[n + i])) * f_ref, bnd[0, i], bnd[1, i])
 
     def _hold_power_limit(self, problem: AllocationProblem, f1: np.ndarray, m1: np.ndarray,
                           bnd: np.ndarray, f_ref: float
