@@ -57,6 +57,27 @@ def test_diagnostic_array_by_hand_equals_the_reference(t_s: float) -> None:
         assert got == want, diags
 
 
+def test_diagnostic_array_by_hand_equals_the_reference_on_random_arrays() -> None:
+    # the string blocks are cached: the same strings in every place and padding, repeated
+    import random
+
+    rng = random.Random(2)
+    words = ["", "a", "ab", "abc", "abcd", "abcde", "μ", "x" * 9, "0.0", "12.5"]
+    for _ in range(60):
+        diags = [Diagnostic(rng.choice(words[1:]), rng.choice((OK, WARN, ERROR)),
+                            rng.choice(words),
+                            tuple((rng.choice(words), rng.choice(words))
+                                  for _ in range(rng.randint(0, 4))))
+                 for _ in range(rng.randint(0, 4))]
+        t_s = rng.choice((0.0, 1.7e9 + rng.random(), math.nan))
+        want = _reference_diagnostics(diags, t_s, "veh")
+        got = encode_diagnostic_array(t_s, "", [
+            (int(d.level), f"node: {d.name}", d.message, "veh", d.values) for d in diags])
+        assert got == want, diags
+    with pytest.raises(ValueError):
+        encode_diagnostic_array(0.0, "", [(256, "n", "m", "h", ())])
+
+
 def test_recorder_uses_the_hand_made_diagnostics(tmp_path: Path,
                                                  monkeypatch: pytest.MonkeyPatch) -> None:
     from wheel_power_manager.io import bag_outputs

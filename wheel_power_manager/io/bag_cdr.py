@@ -111,6 +111,8 @@ class JointStateParser:
         #: (bytes from the frame_id to the position count, where the velocity count, the
         #: velocities and the effort count are) of the last fully parsed message
         self._layout: tuple[bytes, int, int, int, struct.Struct] | None = None
+        #: the message's index of each wheel's joint, in wheel order (learnt)
+        self.selection: tuple[int, ...] = ()
 
     def learn(self, data: bytes, names: Sequence[str]) -> None:
         """Remember the name block of an accepted message (its bytes and the wheel order)."""
@@ -125,6 +127,7 @@ class JointStateParser:
         index = {n: i for i, n in enumerate(names)}
         sel = [index[j] for j in self.joint_names]
         self._names = data[pos:end]
+        self.selection = tuple(sel)
         self._values = struct.Struct(f"<{len(names)}d")
         self._layout = None
         if sel == list(range(len(names))):
@@ -133,6 +136,11 @@ class JointStateParser:
             self._pick = lambda v: (v[sel[0]],)
         else:
             self._pick = operator.itemgetter(*sel)
+
+    @property
+    def layout(self) -> tuple[bytes, int, int, int, struct.Struct] | None:
+        """The fixed layout :meth:`parse` tries first (see ``_parse_known``), or None."""
+        return self._layout if self._values is not None else None
 
     def parse(self, data: bytes) -> tuple[float | None, FloatArray, FloatArray] | None:
         layout = self._layout

@@ -40,6 +40,7 @@ from ..replay.events import (
 )
 from ..ros import topics
 from .bag_cdr import JointStateParser, parse_accel_demand, parse_imu, parse_odometry_speed
+from .bag_cdr_batch import parse_imus, parse_joint_states
 from .bag_reader import BagMessage, BagTopic, normalize_topic
 
 #: input role → (default topic, message type)
@@ -155,9 +156,27 @@ class InputRouter:
         by_topic, fast = self._by_topic, self._fast
         out: list[InputEvent | None] = []
         append = out.append
-        for m in msgs:
+        wheels: list[int] = []
+        imus: list[int] = []
+        for i, m in enumerate(msgs):
             role = by_topic.get(m.topic)
-            append(None if role is None else fast(role, m.data, m.t_ns * 1e-9))
+            if role == "wheel_states":
+                wheels.append(i)  # parsed together below
+                append(None)
+            elif role == "imu":
+                imus.append(i)
+                append(None)
+            else:
+                append(None if role is None else fast(role, m.data, m.t_ns * 1e-9))
+        if wheels:
+            parsed = parse_joint_states(self._fast_joints, [msgs[i].data for i in wheels])
+            for i, w in zip(wheels, parsed, strict=True):
+                if w is not None:
+                    out[i] = WheelSample(msgs[i].t_ns * 1e-9, w[1], w[2], w[0])
+        if imus:
+            for i, u in zip(imus, parse_imus([msgs[i].data for i in imus]), strict=True):
+                if u is not None:
+                    out[i] = ImuSample(msgs[i].t_ns * 1e-9, u[1], u[2], u[0])
         return out
 
     def decode(self, msg: BagMessage) -> list[InputEvent]:

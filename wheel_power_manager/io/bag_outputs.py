@@ -146,6 +146,8 @@ class OutputRecorder:
             writer.add_topic(topic, msgtype)
         self._puts = {topic: writer.channel(topic) for topic, _ in OUTPUT_TOPICS}
         self._put_many = writer.channels([topic for topic, _ in OUTPUT_TOPICS])
+        #: the last cycle's pipeline levels (unchanged levels: nothing to compare)
+        self._last_levels: tuple[tuple[str, int], ...] | None = None
         self._n = vehicle.n_wheels
         #: the templates, by topic, once the first cycle has built and checked them
         self._templates: dict[str, DoublesTemplate] = {}
@@ -308,10 +310,15 @@ class OutputRecorder:
     def _levels_changed(self, out: CycleOutput) -> bool:
         """Whether a pipeline status changed level since the last cycle (checked every
         cycle; the message itself goes out only when due or changed)."""
+        now = out.diagnostic_levels
+        if now == self._last_levels:
+            return False  # the same as the last cycle's, all of them recorded then
+        # (a name listed twice with two levels changes every cycle: always compared)
+        self._last_levels = now if len({name for name, _ in now}) == len(now) else None
         levels = self._levels
         changed = False
         # the levels only: a message is formatted when it goes out
-        for name, level in out.diagnostic_levels:
+        for name, level in now:
             if levels.get(name) != level:
                 changed = True
                 levels[name] = level

@@ -8,9 +8,8 @@ bag is closed with its index and metadata, and the report covers what was replay
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, replace
-from itertools import islice
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +30,7 @@ from ..replay.report import (
 )
 from .bag_inputs import InputRouter
 from .bag_outputs import OutputRecorder
-from .bag_reader import BagReader
+from .bag_reader import BagMessage, BagReader
 from .bag_writer import BagWriter, ChannelWriter
 
 
@@ -151,8 +150,9 @@ def run_replay(opts: ReplayOptions,
                 writer.close()
 
 
-#: messages read and parsed together (a bounded read-ahead)
-_BATCH = 64
+#: messages read and parsed together (a bounded read-ahead: numpy parses a few hundred
+#: messages at a time for about the price of a few dozen, bag_cdr_batch)
+_BATCH = 256
 
 
 def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
@@ -191,10 +191,10 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
     stopped = ""
     offset_ns = 0
     last_ns = -(2**63)
+    decode, push, update = router.decode_parsed, engine.push, progress.update
     try:
         for _ in range(opts.loops):
-            messages = reader.messages(start, stop)
-            while batch := list(islice(messages, _BATCH)):
+            for batch in _read_ahead(reader.batches(start, stop)):
                 if offset_ns:
                     batch = [type(m)(m.t_ns + offset_ns, m.topic, m.msgtype, m.data, m.source)
                              for m in batch]
@@ -202,7 +202,7 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
                 # between two control cycles
                 for shifted, fast in zip(batch, router.parse_ahead(batch), strict=True):
                     t_ns = shifted.t_ns
-                    events = router.decode_parsed(shifted, fast)
+                    events = decode(shifted, fast)
                     if copy and not router.last_undecodable:
                         copy[shifted.topic](t_ns, shifted.data)
                     if t_ns < last_ns:
@@ -212,8 +212,8 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
                         continue
                     last_ns = t_ns
                     for ev in events:
-                        engine.push(ev)
-                    progress.update((t_ns - start) * 1e-9)
+                        push(ev)
+                update((last_ns - start) * 1e-9)
             # The next pass starts one control period after this one ended, on a fresh
             # stamp sequence (a bag loop restarts the sender's stamps).
             offset_ns = max(last_ns, start) - start + round(1e9 / opts.control_rate_hz)
@@ -238,6 +238,21 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
     if writer is None:
         return ReplayRun(report=report, out_bag=None, written={})
     return ReplayRun(report=report, out_bag=str(writer.path), written=dict(writer.counts))
+
+
+def _read_ahead(batches: Iterator[list[BagMessage]]) -> Iterator[list[BagMessage]]:
+    """The messages in read-ahead batches of at most _BATCH.  The first batches are small
+    (1, 2, 4...): the input parsers learn a topic's layout from its first message, and a
+    message parsed ahead of that takes the slow path (same result, ~100 µs)."""
+    size = 1
+    for batch in batches:
+        for i in range(0, len(batch), _BATCH):
+            part = batch[i:i + _BATCH] if i or len(batch) > _BATCH else batch
+            while len(part) > size:
+                yield part[:size]
+                part = part[size:]
+                size = min(2 * size, _BATCH)
+            yield part
 
 
 def _has_measured_torques(reader: BagReader, router: InputRouter) -> bool:

@@ -133,36 +133,55 @@ def encode_diagnostic_array(t_s: float, frame_id: str,
                                                      Sequence[tuple[str, str]]]]) -> bytes:
     """diagnostic_msgs/DiagnosticArray: header, then every status (level byte, name,
     message, hardware_id, KeyValue sequence); each string aligned to 4 after the level byte
-    (which follows the previous string unaligned)."""
-    buf = bytearray(CDR_LE)
-    buf += stamp_bytes(t_s)
-    pack = _U32.pack
+    (which follows the previous string unaligned).
 
-    def string(text: str) -> None:
-        buf.extend(b"\x00" * (-(len(buf) - 4) & 3))
-        raw = text.encode()
-        buf.extend(pack(len(raw) + 1))
-        buf.extend(raw)
-        buf.append(0)
-
-    string(frame_id)
-    buf.extend(b"\x00" * (-(len(buf) - 4) & 3))
-    buf.extend(pack(len(statuses)))
+    Every string starts aligned, so each is its cached block with the padding after it
+    (:func:`_string_block`), except the one a level byte or the end follows: that one loses
+    its padding, and the level byte is padded from where the string ended."""
+    block = _array_block
+    parts = [CDR_LE, stamp_bytes(t_s), block(frame_id)[0], _U32.pack(len(statuses))]
+    append = parts.append
+    pad = 0  # the padding after the last string appended (0: ends aligned)
     for level, name, message, hardware_id, values in statuses:
-        buf.append(level)
-        string(name)
-        string(message)
-        string(hardware_id)
-        buf.extend(b"\x00" * (-(len(buf) - 4) & 3))
-        buf.extend(pack(len(values)))
+        if pad:
+            parts[-1] = parts[-1][:-pad]
+        if not 0 <= level < 256:
+            raise ValueError("byte must be in range(0, 256)")  # as bytearray.append
+        # the level byte where the string ended (4 - pad past alignment), then its padding
+        append(_LEVEL_PADS[pad][level])
+        append(block(name)[0])
+        append(block(message)[0])
+        append(block(hardware_id)[0])
+        append(_U32.pack(len(values)))
+        pad = 0
         for key, value in values:
-            string(key)
-            string(value)
-    return bytes(buf)
+            append(block(key)[0])
+            data, pad = block(value)
+            append(data)
+    if pad:
+        parts[-1] = parts[-1][:-pad]
+    return b"".join(parts)
+
+
+#: the strings of /diagnostics as blocks (names, keys and most values repeat)
+_ARRAY_BLOCKS: dict[str, tuple[bytes, int]] = {}
+
+
+def _array_block(text: str) -> tuple[bytes, int]:
+    b = _ARRAY_BLOCKS.get(text)
+    if b is None:
+        if len(_ARRAY_BLOCKS) >= DiagnosticStatusEncoder.CACHE:
+            _ARRAY_BLOCKS.clear()
+        b = _ARRAY_BLOCKS[text] = _string_block(text)
+    return b
 
 
 #: a level byte and the padding after it
 _LEVELS = tuple(bytes((i, 0, 0, 0)) for i in range(256))
+#: a level byte and the padding after it, by the padding the previous string went without
+#: (the byte comes 0-3 bytes past a 4-byte boundary)
+_LEVEL_PADS = tuple(tuple(bytes((i,)) + b"\x00" * (-(5 - p) & 3) for i in range(256))
+                    for p in range(4))
 
 
 F8 = np.dtype(np.float64)

@@ -32,6 +32,7 @@ from rosbags.typesys.store import Typestore
 
 from ..errors import BagError
 from .bag_journal import McapQueue
+from .typestore_lazy import make_lazy
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 #: a sqlite3 bag is committed this often (messages), bounding what a kill can lose
@@ -55,7 +56,8 @@ class BagWriter:
         if self.path.exists():
             raise BagError(f"{self.path} exists already; choose another output or remove it")
         self.storage = storage
-        self.typestore = typestore if typestore is not None else get_typestore(Stores.ROS2_JAZZY)
+        self.typestore = make_lazy(typestore if typestore is not None
+                                   else get_typestore(Stores.ROS2_JAZZY))
         self._custom = dict(custom_data or {})
         self._writer: Writer | None = None
         self._conns: dict[str, Connection] = {}
