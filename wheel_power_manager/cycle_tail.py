@@ -15,10 +15,17 @@ import math
 
 import numpy as np
 
-from .core.dynamics import TractionDemand
+from .core.dynamics import TractionDemand, cycle_traction
 from .core.efficiency import MobilityIndices, PowerBalance
-from .core.types import Demand, Estimate, TorqueCommand
-from .core.vehicle import FloatArray
+from .core.types import (
+    AllocationResult,
+    AllocationStatus,
+    Demand,
+    Estimate,
+    TorqueCommand,
+    new_record,
+)
+from .core.vehicle import FloatArray, VehicleParams
 from .monitor import CycleMonitor
 from .pipeline_kernels import tail_kernel, traction_terms
 from .safety import SafetyGate
@@ -72,6 +79,40 @@ def traction_record(demand: Demand | None, v: tuple[float, ...], i: int
             "total_force_n": v[i + 1], "inertia_force_n": v[i + 2], "grade_force_n": grade,
             "rolling_resistance_n": rolling, "air_drag_n": drag, "yaw_moment_nm": v[i + 6]})
     return traction
+
+
+def traction_python(vehicle: VehicleParams, rolling_resistance: FloatArray,
+                    demand: Demand | None, estimate: Estimate) -> TractionDemand:
+    """``Pipeline._traction``'s Python path: core.dynamics.cycle_traction, then the demanded
+    force where there is one (raises where the inputs are bad)."""
+    d = demand
+    accel = d.accel_x_mps2 if d is not None else 0.0
+    yaw_acc = d.yaw_accel_radps2 if d is not None else 0.0
+    # A wheel without a finite load estimate carries no rolling resistance.
+    traction = cycle_traction(vehicle, rolling_resistance, estimate.normal_load_n,
+                              estimate.speed_mps, accel, estimate.grade_rad, yaw_acc)
+    if d is not None and d.force_n is not None:
+        yaw = d.yaw_moment_nm if d.yaw_moment_nm is not None else 0.0
+        traction = new_record(TractionDemand, {
+            "total_force_n": d.force_n, "inertia_force_n": d.force_n - traction.resistance_n,
+            "grade_force_n": traction.grade_force_n,
+            "rolling_resistance_n": traction.rolling_resistance_n,
+            "air_drag_n": traction.air_drag_n, "yaw_moment_nm": yaw})
+    return traction
+
+
+def failed_allocation(n_wheels: int, total_force_n: float, message: str) -> AllocationResult:
+    """The pipeline's result when its allocator raised: zeros (the gate ramps down), the
+    whole demand unallocated, ``message`` saying why."""
+    n = n_wheels
+    zeros = np.zeros(n)
+    return AllocationResult(
+        status=AllocationStatus.FALLBACK, torque_nm=zeros, force_n=zeros, slip=zeros,
+        total_force_n=0.0, yaw_moment_nm=0.0,
+        unallocated_force_n=total_force_n, unallocated_yaw_moment_nm=0.0,
+        saturated=np.zeros(n, dtype=bool), slip_loss_w=0.0, driveline_loss_w=0.0,
+        slip_efficiency=1.0, driveline_efficiency=1.0, solve_time_us=0.0,
+        iterations=0, p_x=float("nan"), p_mu=float("nan"), message=message)
 
 
 class CycleTail:

@@ -11,7 +11,8 @@ on an estimate made elsewhere.
 Each step has its Python form (``_accept_estimate``, ``_traction``, ``SafetyGate.apply``,
 ``CycleMonitor.evaluate``) and, for the usual case, a fused compiled form
 (pipeline_kernels.py, cycle_tail.py): the estimate's intake with the inverse dynamics, and the
-gate with the monitor, one kernel call each.  A fused form that declines (odd types, wrong
+gate with the monitor, one kernel call each; a baseline allocator's whole cycle after the
+intake is one call (baseline_step.py).  A fused form that declines (odd types, wrong
 lengths, anything not finite where it matters) changes nothing and the Python form runs,
 deciding and raising as it always did; test_pipeline_fast compares the two bit for bit.
 """
@@ -19,25 +20,29 @@ deciding and raising as it always did; test_pipeline_fast compares the two bit f
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from .allocation import build_problem, make_allocator
-from .core.dynamics import TractionDemand, cycle_traction
+from .baseline_step import baseline_step_for
+from .core.dynamics import TractionDemand
 from .core.terrain import TerrainSpec
 from .core.types import (
     AllocationProblem,
     AllocationResult,
-    AllocationStatus,
     Demand,
     Estimate,
     SensorFrame,
     TorqueCommand,
-    new_record,
 )
 from .core.vehicle import FloatArray, VehicleParams
-from .cycle_tail import CycleTail, traction_fast, traction_record
+from .cycle_tail import (
+    CycleTail,
+    failed_allocation,
+    traction_fast,
+    traction_python,
+    traction_record,
+)
 from .diagnostics import (
     ALLOCATION_LEVEL,
     ERROR,
@@ -60,7 +65,7 @@ from .pipeline_kernels import (
     accept_kernel,
     usable_wheel_speeds,
 )
-from .pipeline_types import CycleOutput, PipelineSettings
+from .pipeline_types import CycleOutput, PipelineSettings, float_estimate
 from .safety import GateSettings, SafetyGate
 
 __all__ = ["CycleOutput", "Pipeline", "PipelineSettings", "usable_wheel_speeds"]
@@ -68,8 +73,6 @@ __all__ = ["CycleOutput", "Pipeline", "PipelineSettings", "usable_wheel_speeds"]
 # The usual cycle's diagnostics are the same every time: one immutable record each.
 _ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
 _GATE_OK = Diagnostic("safety_gate", OK, "torque enabled")
-_F64 = np.dtype(np.float64)
-_BOOL = np.dtype(np.bool_)
 #: stands in for the wheel speeds when none are known (the kernels do not read it then)
 _NO_SPEEDS = np.zeros(0)
 # new_record written out in the cycle (see cycle_tail.py)
@@ -139,6 +142,8 @@ class Pipeline:
         self._tail = CycleTail(self._monitor, self._n)
         self._step_settings: GateSettings | None = None
         self._step_key: tuple[float, float] | None = None
+        #: the one-call cycle for a baseline allocator (baseline_step.py), else None
+        self._baseline_step = baseline_step_for(self)
 
     @property
     def period_s(self) -> float:
@@ -156,18 +161,26 @@ class Pipeline:
         """Run one control cycle at ``t_s`` (s, caller's clock).  ``frame`` None: no new
         sensor data (the watchdog); the cycle runs on the newest estimate."""
         diags = self._take_inputs(t_s, demand)
+        # the one-call cycle while the allocator is still the baseline it was made for
+        fused = self._baseline_step if self._fast_paths else None
+        if fused is not None and not fused.usable(self.allocator):
+            fused = None
+        traction = None
         if frame is not None:
             applied = self.gate.last_torque_nm if self._closed_loop else None
             estimate = self.estimator.step(frame, applied_torque_nm=applied)
             speeds = frame.wheel_speed_radps
             accepted = False
-            traction = None
-            if self._fast_paths:  # the inverse dynamics in the same call
-                accepted, traction = self._accept_fast(frame.t_s, estimate, speeds, True)
+            if self._fast_paths:  # the inverse dynamics in the same call (or in fused's)
+                accepted, traction = self._accept_fast(frame.t_s, estimate, speeds,
+                                                       fused is None)
             if not accepted:
                 self._accept_estimate(frame.t_s, estimate, speeds)
-            return self._cycle(t_s, diags, traction)
-        return self._cycle(t_s, diags, None)
+        if fused is not None:
+            out = fused.run(self, t_s, diags)
+            if out is not None:
+                return out
+        return self._cycle(t_s, diags, traction)
 
     def supply_estimate(self, t_s: float, estimate: Estimate,
                         wheel_speed_radps: FloatArray | None = None) -> None:
@@ -188,21 +201,7 @@ class Pipeline:
             return
         # The compiled stages take float64 (and bool) arrays only: anything else that came
         # in (float32 from a recording, integers, lists) is converted once here.
-        e = estimate
-        # (Unrolled, against a dtype made once: the generator and np.float64's conversion to a
-        # dtype cost more than the rest of this method.)
-        if not (isinstance(e.slip, np.ndarray) and e.slip.dtype == _F64
-                and isinstance(e.normal_load_n, np.ndarray) and e.normal_load_n.dtype == _F64
-                and isinstance(e.rolling_radius_m, np.ndarray)
-                and e.rolling_radius_m.dtype == _F64
-                and isinstance(e.friction_peak, np.ndarray) and e.friction_peak.dtype == _F64
-                and isinstance(e.wheel_valid, np.ndarray) and e.wheel_valid.dtype == _BOOL):
-            estimate = replace(
-                e, slip=np.asarray(e.slip, dtype=float),
-                normal_load_n=np.asarray(e.normal_load_n, dtype=float),
-                rolling_radius_m=np.asarray(e.rolling_radius_m, dtype=float),
-                friction_peak=np.asarray(e.friction_peak, dtype=float),
-                wheel_valid=np.asarray(e.wheel_valid, dtype=bool))
+        estimate = float_estimate(estimate)
         self._accept_estimate(t_s, estimate, wheel_speed_radps)
 
     def step_from_estimate(self, t_s: float, estimate: Estimate, demand: Demand | None, *,
@@ -342,20 +341,18 @@ class Pipeline:
             self._wheel_speed = usable
 
     def _traction(self, estimate: Estimate) -> TractionDemand:
-        d = self._demand
-        accel = d.accel_x_mps2 if d is not None else 0.0
-        yaw_acc = d.yaw_accel_radps2 if d is not None else 0.0
-        # A wheel without a finite load estimate carries no rolling resistance.
-        traction = cycle_traction(self.vehicle, self._f, estimate.normal_load_n,
-                                  estimate.speed_mps, accel, estimate.grade_rad, yaw_acc)
-        if d is not None and d.force_n is not None:
-            yaw = d.yaw_moment_nm if d.yaw_moment_nm is not None else 0.0
-            traction = new_record(TractionDemand, {
-                "total_force_n": d.force_n, "inertia_force_n": d.force_n - traction.resistance_n,
-                "grade_force_n": traction.grade_force_n,
-                "rolling_resistance_n": traction.rolling_resistance_n,
-                "air_drag_n": traction.air_drag_n, "yaw_moment_nm": yaw})
-        return traction
+        return traction_python(self.vehicle, self._f, self._demand, estimate)
+
+    def _rate_step(self) -> FloatArray:
+        """The gate's rate step for our period, as step_up_view makes it, checked by its key
+        (the settings, the limits or another caller's period change it)."""
+        gate = self.gate
+        st = gate.settings
+        if st is not self._step_settings:
+            self._step_settings = st
+            self._step_key = (min(max(self._period, 0.0), st.max_dt_s), st.ramp_up_time_s)
+        return (gate._step_up if gate._step_up_key == self._step_key
+                else gate.step_up_view(self._period))
 
     def _allocate(self, estimate: Estimate, traction: TractionDemand,
                   diags: list[Diagnostic | DeferredDiagnostic]) -> AllocationResult:
@@ -366,14 +363,7 @@ class Pipeline:
         tire_b, tire_c, tire_e, eta_pos, eta_neg, t_max, t_min, p_max, y_m = \
             self._problem_consts
         gate = self.gate
-        # The gate's rate step for our period, as step_up_view makes it, checked by its key
-        # (the settings, the limits or another caller's period change it).
-        st = gate.settings
-        if st is not self._step_settings:
-            self._step_settings = st
-            self._step_key = (min(max(self._period, 0.0), st.max_dt_s), st.ramp_up_time_s)
-        step = (gate._step_up if gate._step_up_key == self._step_key
-                else gate.step_up_view(self._period))
+        step = self._rate_step()
         # The estimate's arrays go in as they are (the allocator copies what it stages and
         # writes into none of them; a non-float64 array is converted when staged), and the
         # record is made with new_record: AllocationProblem's __init__ alone costs 6.5 µs.
@@ -394,16 +384,8 @@ class Pipeline:
             result = self.allocator.allocate(problem)
         except WpmError as exc:
             # The gate gets zeros and ramps down; the status says why.
-            n = self.vehicle.n_wheels
             diags.append(Diagnostic("allocator", ERROR, f"allocation failed: {exc}"))
-            zeros = np.zeros(n)
-            return AllocationResult(
-                status=AllocationStatus.FALLBACK, torque_nm=zeros, force_n=zeros, slip=zeros,
-                total_force_n=0.0, yaw_moment_nm=0.0,
-                unallocated_force_n=traction.total_force_n, unallocated_yaw_moment_nm=0.0,
-                saturated=np.zeros(n, dtype=bool), slip_loss_w=0.0, driveline_loss_w=0.0,
-                slip_efficiency=1.0, driveline_efficiency=1.0, solve_time_us=0.0,
-                iterations=0, p_x=float("nan"), p_mu=float("nan"), message=str(exc))
+            return failed_allocation(self._n, traction.total_force_n, str(exc))
         # Formatted only when read (CycleOutput.diagnostics): the result is frozen, and the
         # saturation pattern is taken now (its array could be written into later).
         key = np.asarray(result.saturated, dtype=bool).tobytes()

@@ -7,7 +7,9 @@ the numbers are bit for bit theirs):
 - :func:`traction_terms`: core.dynamics.traction_kernel with its result flat;
 - :func:`accept_and_traction`: the two above in one call (a cycle with a new frame);
 - :func:`tail_kernel`: the safety gate's safety.gate_kernel, then monitor.monitor_kernel on
-  the command it made.
+  the command it made;
+- :func:`baseline_step`: a baseline pipeline's cycle after the intake, the inverse dynamics,
+  the baseline's allocation and :func:`tail_kernel` (baseline_step.py).
 
 Why: a kernel call costs ~0.4 µs plus ~0.1 µs per array argument before it runs, and on
 8 wheels the work inside is less than that.  Where a fused call declines (TypeError from the
@@ -20,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from .allocation.baseline_kernels import baseline_allocate
+from .allocation.cycle_kernels import STAGE_OK
 from .core.dynamics import traction_kernel
 from .core.jit import kernel
 from .errors import InputError
@@ -131,3 +135,87 @@ def tail_kernel(target: F64, stale_or_stop: bool, wheel_speed_radps: F64, has_sp
                        fuel_gpkwh)
     return (float(n_bad), m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8], m[9], m[10],
             m[11], m[12], m[13])
+
+
+#: baseline_step's first value: which part declined (the caller takes the Python path)
+BSTEP_NO_TRACTION = 0.0  # the inverse dynamics declined (an input not finite)
+BSTEP_NO_ALLOCATION = 1.0  # baseline_allocate did not give STAGE_OK
+BSTEP_OK = 2.0
+#: the rows of baseline_step's ``block``: the problem's constant arrays, f, the monitor's
+#: wheel constants (monitor.CycleMonitor._wheel_consts), then one row of scratch
+N_BSTEP_CONSTS = 10
+N_BSTEP_ROWS = N_BSTEP_CONSTS + 4 + 1
+
+_F = "float64[:]"
+
+
+@kernel(f"UniTuple(float64, 32)(float64[:, :], {_IN}, float64, float64, float64, float64, "
+        f"boolean, float64, float64, boolean, {_F}, {_F}, {_F}, {_IN}, {_F}, float64[:, :], "
+        f"boolean, {_F}, {_F}, {_F}, {_F}, boolean[:], boolean, {_IN2}, float64, float64, "
+        "float64, float64, float64, float64)")
+def baseline_step(block: F64, fixed: F64, speed_mps: float, accel_x_mps2: float,
+                  grade_rad: float, yaw_accel_radps2: float, has_force: bool, force_n: float,
+                  force_yaw_nm: float, has_yaw: bool, load: F64, friction: F64, radius: F64,
+                  slip_estimate: F64, last_nm: F64, work: F64, has_speeds: bool,
+                  wheel_speed: F64, force: F64, slip: F64, torque: F64,
+                  saturated: npt.NDArray[np.bool_], stale_or_stop: bool, gate_limits: F64,
+                  t_s: float, last_t_s: float, step_dt_s: float, max_dt_s: float,
+                  ramp_up_time_s: float, ramp_down_time_s: float) -> tuple[float, ...]:
+    """A baseline pipeline's cycle after the estimate's intake, the calls the pipeline makes
+    one by one, in their order: :func:`traction_terms` (``fixed[:5]`` its vehicle
+    constants), the demanded force in its place where there is one (``has_force``:
+    ``force_n``, yaw moment ``force_yaw_nm``), baseline_kernels.baseline_allocate on the
+    problem Pipeline._allocate builds (``block`` rows, N_BSTEP_ROWS: tire B, C, E,
+    efficiencies +/-, max and min torque, max power, y, the rolling resistance f, the
+    monitor's four wheel-constant rows, then scratch for the rate step, which is the gate's
+    step_up_view(period) (full scale × ``step_dt_s`` / ramp-up time, its numbers);
+    ``fixed[5:8]``: the strategy, peak margin, saturation fraction; the previous torque is
+    the gate's ``last_nm``, staged before the gate writes it), then :func:`tail_kernel` on
+    its torques after ``t_s - last_t_s`` as SafetyGate.apply reckons it (``last_t_s`` NaN:
+    no cycle yet; ``fixed[8:11]``: the monitor's source efficiency, fuel flag, specific
+    consumption).
+
+    Returns 32 values: BSTEP_OK / BSTEP_NO_TRACTION / BSTEP_NO_ALLOCATION, traction_terms'
+    seven, baseline_allocate's nine after its code, tail_kernel's fifteen.  Where a part
+    declines it returns there with NaN after it, the gate untouched (only the allocator's
+    scratch ``work`` and ``block``'s scratch row written).
+    """
+    nan = np.nan
+    t = traction_terms(block[9], load, speed_mps, accel_x_mps2, grade_rad, yaw_accel_radps2,
+                       fixed)
+    if t[0] != 1.0:
+        return (BSTEP_NO_TRACTION, t[0], t[1], t[2], t[3], t[4], t[5], t[6], nan, nan, nan,
+                nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
+                nan, nan, nan, nan, nan)
+    demand = force_n if has_force else t[1]
+    yaw = force_yaw_nm if has_force else t[6]
+    step = block[N_BSTEP_ROWS - 1]
+    full_scale = gate_limits[2]
+    for i in range(step.shape[0]):  # (SafetyGate.step_up_view: the same two operations)
+        step[i] = full_scale[i] * step_dt_s / ramp_up_time_s
+    q = baseline_allocate(speed_mps, demand, yaw if has_yaw else 0.0, has_yaw, load, friction,
+                          block[0], block[1], block[2], radius, block[3], block[4],
+                          block[5], block[6], block[7], block[8], True, last_nm, step,
+                          work, int(fixed[5]), fixed[6], fixed[7], has_speeds, wheel_speed,
+                          force, slip, torque, saturated)
+    if q[0] != float(STAGE_OK):
+        return (BSTEP_NO_ALLOCATION, t[0], t[1], t[2], t[3], t[4], t[5], t[6], nan, nan, nan,
+                nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
+                nan, nan, nan, nan, nan)
+    # SafetyGate.apply's dt: min(max(t_s - last, 0.0), max_dt_s) as Python's min and max
+    # pick (t_s and last are finite)
+    if last_t_s != last_t_s:
+        dt = max_dt_s
+    else:
+        dt = t_s - last_t_s
+        dt = 0.0 if dt < 0.0 else dt
+        dt = max_dt_s if max_dt_s < dt else dt
+    # F_ψ as TractionDemand.resistance_n adds it up (the demanded force leaves it alone)
+    resistance = t[4] + t[3] + t[5]
+    g = tail_kernel(torque, stale_or_stop, wheel_speed, has_speeds, gate_limits, last_nm,
+                    dt, ramp_up_time_s, ramp_down_time_s, radius, slip_estimate, load,
+                    friction, block[N_BSTEP_CONSTS:N_BSTEP_CONSTS + 4], speed_mps, resistance,
+                    fixed[8], fixed[9] != 0.0, fixed[10])
+    return (BSTEP_OK, t[0], t[1], t[2], t[3], t[4], t[5], t[6], q[1], q[2], q[3], q[4], q[5],
+            q[6], q[7], q[8], q[9], g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], g[9],
+            g[10], g[11], g[12], g[13], g[14])

@@ -1,9 +1,10 @@
 """The records of the control cycle (pipeline.py, which re-exports them): its settings and
-what one cycle produces."""
+what one cycle produces; :func:`float_estimate`, an estimate with the arrays the compiled
+stages take."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -15,6 +16,29 @@ from .diagnostics import DeferredDiagnostic, Diagnostic, build_diagnostics
 from .errors import InputError
 from .estimation import EstimatorSettings
 from .safety import GateSettings
+
+_F64 = np.dtype(np.float64)
+_BOOL = np.dtype(np.bool_)
+
+
+def float_estimate(e: Estimate) -> Estimate:
+    """``e`` itself when its per-wheel arrays are float64 (wheel_valid bool) arrays, else a
+    copy with them converted (float32 from a recording, integers, lists)."""
+    # (Unrolled, against a dtype made once: the generator and np.float64's conversion to a
+    # dtype cost more than the rest of Pipeline.supply_estimate.)
+    if not (isinstance(e.slip, np.ndarray) and e.slip.dtype == _F64
+            and isinstance(e.normal_load_n, np.ndarray) and e.normal_load_n.dtype == _F64
+            and isinstance(e.rolling_radius_m, np.ndarray)
+            and e.rolling_radius_m.dtype == _F64
+            and isinstance(e.friction_peak, np.ndarray) and e.friction_peak.dtype == _F64
+            and isinstance(e.wheel_valid, np.ndarray) and e.wheel_valid.dtype == _BOOL):
+        return replace(
+            e, slip=np.asarray(e.slip, dtype=float),
+            normal_load_n=np.asarray(e.normal_load_n, dtype=float),
+            rolling_radius_m=np.asarray(e.rolling_radius_m, dtype=float),
+            friction_peak=np.asarray(e.friction_peak, dtype=float),
+            wheel_valid=np.asarray(e.wheel_valid, dtype=bool))
+    return e
 
 
 @dataclass(frozen=True)
