@@ -8,6 +8,8 @@ from filterpy.kalman import KalmanFilter
 from wheel_power_manager.estimation import EstimatorSettings
 from wheel_power_manager.estimation.speed import (
     IDX_SCALE,
+    KO_ROWS,
+    N_SCRATCH,
     N_STATE,
     SpeedFilter,
     kf_predict,
@@ -21,6 +23,12 @@ def _filter(rng: np.random.Generator) -> KalmanFilter:
     a = rng.normal(size=(N_STATE, N_STATE))
     kf.P = a @ a.T + 0.1 * np.eye(N_STATE)
     return kf
+
+
+def _scratch() -> np.ndarray:
+    """The kernels' temporaries, full of NaN: a temporary read before it is written would
+    make the result NaN."""
+    return np.full((N_SCRATCH, KO_ROWS, N_STATE), np.nan)
 
 
 def _close(a: object, b: object) -> None:
@@ -39,7 +47,7 @@ def test_predict_equals_filterpy_predict() -> None:
         q = 0.01 * (b @ b.T)
         ref.predict(F=f, Q=q)
         x_prior, p_prior = np.zeros(N_STATE), np.zeros((N_STATE, N_STATE))
-        kf_predict(x, p, f, q, x_prior, p_prior)
+        kf_predict(x, p, f, q, x_prior, p_prior, _scratch())
         _close(x, ref.x)
         _close(p, ref.P)
         _close(x_prior, ref.x_prior)
@@ -69,7 +77,7 @@ def _update_pair(rng: np.random.Generator, m: int, consider: int) -> None:
     hbuf[:m] = h
     y, s, si, k = np.zeros(m), np.zeros((m, m)), np.zeros((m, m)), np.zeros((N_STATE, m))
     x_post, p_post = np.zeros(N_STATE), np.zeros((N_STATE, N_STATE))
-    assert kf_update(x, p, hbuf, z, r, consider, y, s, si, k, x_post, p_post)
+    assert kf_update(x, p, hbuf, z, r, consider, y, s, si, k, x_post, p_post, _scratch())
     _close(x, x_ref)
     _close(p, p_ref)
     _close(x_post, x)

@@ -16,6 +16,13 @@ calls, the Python objects and the Estimate's ten array copies had cost ~55 µs o
 ~80 µs an 8-wheel cycle took.  The rare cycles (first frame, all wheels or the ground speed
 outside their gates, lift-off, non-finite filter) are finished by the Python path, and the
 warning strings are built only when the kernel's code says there are any.
+
+The frame's arrays go into the kernel as they are (the Python conversions and shape checks
+had cost ~5 µs a cycle in the replay): its signature admits only float64 vectors (anything
+else is a TypeError at the call, before any work) and it checks their lengths and the time
+first (:data:`.fused.STOP_INPUT`, nothing written).  A frame that does not fit, a time or
+ground speed that is not a plain float, and the first frame take ``_step_checked``, which
+converts, checks and words everything as before.
 """
 
 from __future__ import annotations
@@ -34,16 +41,13 @@ from . import fused as fu
 from .fallback import finite_or_safe, prior_estimate
 from .friction import FrictionEstimator
 from .fused import N_OUT, fused_cycle
-from .gating import (
-    IMU_REJECTED,
-    YAW_REJECTED,
-    WheelGate,
-    per_wheel,
-    scalar_inputs,
-    torque_inputs,
-)
+from .gating import WheelGate, per_wheel, scalar_inputs, torque_inputs
+from .inputs import F64, ND, flat_vector, input_warnings, plain
+from .inputs import given as _given
 from .loads import LoadEstimator
+from .record import OutputRing
 from .record import estimate as _estimate
+from .record import estimate_rows as _estimate_rows
 from .recovery import Recovery
 from .settings import EstimatorSettings
 from .speed import IDX_ACCEL, IDX_GRADE, IDX_SPEED, SpeedFilter
@@ -53,11 +57,6 @@ _H_SPEED = (1.0, 0.0, 0.0, 0.0, 0.0)
 _H_FORCE = (0.0, 1.0, 1.0, 0.0, 0.0)
 _NO_VALID = "no valid wheel speed: speed from IMU and ground speed only"
 _NONFINITE = "speed filter became non-finite: estimator reset"
-
-
-def _given(value: float) -> float | None:
-    """A scalar input the fused cycle kept (NaN: absent or rejected)."""
-    return None if math.isnan(value) else float(value)
 
 
 class WheelStateEstimator:
@@ -85,6 +84,7 @@ class WheelStateEstimator:
         self._cst[:] = cy.constants(vehicle, terrain.rolling_resistance)
         self._nan = np.full(self._n, np.nan)  # "not given" for a per-wheel input
         self._empty = np.zeros(0)  # "not given" for the IMU vectors
+        self._ring = OutputRing(N_OUT, self._n)
         #: False runs every cycle through the Python path (_step_python), for the tests
         self._fused = True
         self.reset()
@@ -145,6 +145,72 @@ class WheelStateEstimator:
         """Advance to ``frame.t_s`` and fuse the frame.  Out-of-order, repeated or non-finite
         times are rejected (warning, state held).  ``applied_torque_nm`` (N·m per wheel) is
         used where the frame carries no measured torque."""
+        t_last = self._t_last  # the fast step: module docstring
+        t = frame.t_s
+        g = frame.ground_speed_mps
+        if (t_last is None or type(t) is not float or (g is not None and type(g) is not float)
+                or not self._fused or not self._speed.bound()):
+            return self._step_checked(frame, applied_torque_nm)
+        omega, torque = frame.wheel_speed_radps, frame.wheel_torque_nm
+        acc, gyr, defl = frame.accel_mps2, frame.gyro_radps, frame.suspension_deflection_m
+        # A refused call is slow (~0.6 ms: numba words its error), so the plainly other
+        # forms (lists, other dtypes) go to the checked step without trying.
+        if not (((type(omega) is ND and omega.dtype is F64) or plain(omega))
+                and ((type(torque) is ND and torque.dtype is F64) or plain(torque))
+                and plain(acc) and plain(gyr) and plain(applied_torque_nm) and plain(defl)):
+            return self._step_checked(frame, applied_torque_nm)
+        nan = self._nan
+        return self._run(frame, nan if omega is None else omega,
+                         nan if torque is None else torque,
+                         nan if applied_torque_nm is None else applied_torque_nm, acc, gyr,
+                         defl, t, t_last, math.nan if g is None else g, applied_torque_nm,
+                         False)
+
+    def _run(self, frame: SensorFrame, omega: FloatArray, torque: FloatArray,
+             applied: FloatArray, acc: FloatArray | None, gyr: FloatArray | None,
+             defl: FloatArray | None, t: float, t_last: float, ground: float,
+             applied_given: FloatArray | None, checked: bool) -> Estimate:
+        """The fused cycle; unless the inputs are ``checked``, a refused call (TypeError, no
+        work done) or STOP_INPUT (nothing written) sends the frame to the checked step."""
+        out, rows, valid = self._ring.take()
+        try:
+            res = fused_cycle(
+                self._vec, self._big, self._speed.buf, omega, torque, applied,
+                self._empty if acc is None else acc, self._empty if gyr is None else gyr,
+                self._loads._no_defl if defl is None else defl, out, valid, t, t_last,
+                self._yaw, ground, acc is not None, gyr is not None,
+                frame.ground_speed_mps is not None)
+        except TypeError:
+            if checked:  # as it always was (e.g. a read-only wheel-speed array)
+                raise
+            return self._step_checked(frame, applied_given)
+        except np.linalg.LinAlgError:
+            # Only the update's inverse raises (a non-finite covariance), after the
+            # per-wheel work: leave what the Python path has set by then.
+            self._t_last = t
+            self._yaw = float(self._sc[cy.S_YAW])
+            if self._sc[cy.S_GATE]:
+                self._gate.changes()
+            raise
+        code, m, v, p00, a, p11, yaw, grade = res
+        if code:
+            if code == fu.STOP_INPUT and not checked:
+                return self._step_checked(frame, applied_given)
+            self._t_last = t
+            self._yaw = yaw
+            return self._rare(int(code), frame, omega, t, t - t_last, int(m), defl, res,
+                              out, valid)
+        self._t_last = t
+        self._yaw = yaw
+        self._speed.publish(int(m))
+        est = _estimate_rows(t, v, p00, a, p11, yaw, grade, rows, valid)
+        self._last = est
+        return est
+
+    def _step_checked(self, frame: SensorFrame, applied_torque_nm: FloatArray | None
+                      ) -> Estimate:
+        """:meth:`step` with every input converted and checked in Python first (the first
+        frame, rejected frames, inputs of other types, and the errors' wording)."""
         n = self._n
         omega = per_wheel(frame.wheel_speed_radps, n, "wheel_speed_radps", self._nan)
         torque, applied = torque_inputs(frame, applied_torque_nm, n, self._nan)
@@ -158,18 +224,8 @@ class WheelStateEstimator:
         speed = self._speed
         if t_last is None or not self._fused or not speed.bound():
             return self._step_python(frame, omega, torque, applied, t)
-        # The ordinary cycle: one compiled call (.fused), the same operations as
-        # _step_python in the same order; it hands rare cycles back to the Python path.
-        acc = frame.accel_mps2
-        if acc is not None:
-            acc = np.asarray(acc, dtype=float)
-            if acc.ndim != 1:
-                acc = acc.reshape(-1)
-        gyr = frame.gyro_radps
-        if gyr is not None:
-            gyr = np.asarray(gyr, dtype=float)
-            if gyr.ndim != 1:
-                gyr = gyr.reshape(-1)
+        acc = flat_vector(frame.accel_mps2)
+        gyr = flat_vector(frame.gyro_radps)
         g = frame.ground_speed_mps
         ground = math.nan if g is None else float(g)
         defl = frame.suspension_deflection_m
@@ -177,33 +233,8 @@ class WheelStateEstimator:
             defl = per_wheel(defl, n, "suspension_deflection_m", self._nan)
             if not defl.flags.writeable:  # the kernels' signatures want writeable arrays
                 return self._step_python(frame, omega, torque, applied, t)
-        out = np.empty((N_OUT, n))
-        valid = np.empty(n, dtype=np.bool_)
-        try:
-            res = fused_cycle(
-                self._vec, self._big, speed.buf, omega, torque, applied,
-                self._empty if acc is None else acc,
-                self._empty if gyr is None else gyr,
-                self._loads._no_defl if defl is None else defl, out, valid, t, t_last,
-                self._yaw, ground, acc is not None, gyr is not None, g is not None)
-        except np.linalg.LinAlgError:
-            # Only the update's inverse raises (a non-finite covariance), after the
-            # per-wheel work: leave what the Python path has set by then.
-            self._t_last = t
-            self._yaw = float(self._sc[cy.S_YAW])
-            if self._sc[cy.S_GATE]:
-                self._gate.changes()
-            raise
-        code, m, v, p00, a, p11, yaw, grade = res
-        self._t_last = t
-        self._yaw = yaw
-        if code:
-            return self._rare(int(code), frame, omega, t, t - t_last, int(m), defl, res,
-                              out, valid)
-        speed.publish(int(m))
-        est = _estimate(t, v, p00, a, p11, yaw, grade, out, valid, ())
-        self._last = est
-        return est
+        return self._run(frame, omega, torque, applied, acc, gyr, defl, t, t_last, ground,
+                         applied_torque_nm, True)
 
     # ------------------------------------------------------------------ the Python path
     def _rare(self, code: int, frame: SensorFrame, omega: FloatArray, t: float, dt: float,
@@ -214,14 +245,7 @@ class WheelStateEstimator:
         sc = self._sc
         if code & fu.WARN_ABSURD:
             self._absurd_warnings(omega, warnings)
-        if code & fu.WARN_IMU:
-            warnings.append(IMU_REJECTED)
-        if code & fu.WARN_YAW:
-            warnings.append(YAW_REJECTED)
-        if code & fu.WARN_GROUND:
-            warnings.append(f"ground speed {frame.ground_speed_mps!r} rejected (absurd)")
-        if code & fu.WARN_DROPOUT:
-            warnings.append(f"dropout: {dt:.3f} s since the last frame")
+        input_warnings(code, frame, dt, warnings)
         if code & fu.WARN_GATE:
             warnings += self._gate.changes()
         ay = _given(sc[cy.S_AY])

@@ -10,6 +10,10 @@ order (the Python float arithmetic of the glue included: ``x ** 3`` is ``math.po
 It stops and hands the cycle back to the Python path where that path does something other
 than arithmetic, before it has changed any state that path would not change itself:
 
+- :data:`STOP_INPUT` first of all (nothing written): a per-wheel input of the wrong length,
+  a non-finite time or one not after the last frame; the estimator's checked step then
+  raises or rejects the frame with its own words;
+
 - :data:`STOP_FUSE` after the per-wheel work: every wheel outside the gate (the re-acquisition
   counter and median), a ground speed outside its gate (counter, warnings), or no row at all;
   the estimator then runs its Python rows/update/finish (``_fuse``);
@@ -36,6 +40,7 @@ from .settings import EstimatorSettings
 from .speed import (
     IDX_SCALE,
     KB_P,
+    KB_TMP,
     KB_WORK,
     KB_X,
     KO_K,
@@ -48,6 +53,7 @@ from .speed import (
     KW_Q,
     KW_R,
     MAX_ROWS,
+    N_SCRATCH,
     N_STATE,
     kf_predict,
     kf_update,
@@ -58,6 +64,9 @@ from .wheels import N_BANK, N_GEO, N_RADIUS, RADIUS, Mat
 STOP_FUSE, STOP_NONFINITE, STOP_LIFT = 1, 2, 4
 WARN_ABSURD, WARN_IMU, WARN_YAW, WARN_GROUND, WARN_DROPOUT, WARN_GATE, WARN_NO_VALID, \
     WARN_EXCLUDED, WARN_NONFINITE = (8 << i for i in range(9))
+#: returned alone, before anything is written: a per-wheel input of the wrong length, or a
+#: time that is not finite or not after the last frame (the checked Python step words it)
+STOP_INPUT = 8 << 9
 
 # par entries after cycle's (F_*): settings and load-model constants the glue read
 (F_MAXDT, F_JERK, F_GRADE_PSD, F_BIAS_PSD, F_RADIUS_PSD, F_ACC_R, F_FORCE_R, F_GROUND_R,
@@ -157,7 +166,11 @@ def fused_cycle(vec: Mat, big: Mat, buf: Mat, omega: Mat, torque: Mat, applied: 
     p = buf[KB_P, 0:N_STATE]
     p_prior = buf[KB_P, N_STATE:2 * N_STATE]
     p_post = buf[KB_P, 2 * N_STATE:3 * N_STATE]
+    tmp3 = buf[KB_TMP:KB_TMP + N_SCRATCH]
     n = wk.shape[1]
+    if (omega.shape[0] != n or torque.shape[0] != n or applied.shape[0] != n
+            or defl.shape[0] != n or not math.isfinite(t) or not t > t_last):
+        return float(STOP_INPUT), 0.0, nan, nan, nan, nan, yaw, nan
     code = 0
     # --- inputs (cycle.screen_inputs, gating.scalar_inputs)
     cy.screen_inputs(par, cst, wk, omega, torque, applied, sc)
@@ -207,7 +220,7 @@ def fused_cycle(vec: Mat, big: Mat, buf: Mat, omega: Mat, torque: Mat, applied: 
     kf_q[2, 2] = par[F_GRADE_PSD] * sp * dt
     kf_q[3, 3] = par[F_BIAS_PSD] * dt
     kf_q[4, 4] = par[F_RADIUS_PSD] * dt
-    kf_predict(x, p, kf_f, kf_q, x_prior, p_prior)
+    kf_predict(x, p, kf_f, kf_q, x_prior, p_prior, tmp3)
     v_pred = x[0]
     v_var = p[0, 0]
     # --- every per-wheel filter up to the fused wheel row
@@ -262,7 +275,7 @@ def fused_cycle(vec: Mat, big: Mat, buf: Mat, omega: Mat, torque: Mat, applied: 
                      and sc[cy.S_UTILMAX] <= par[F_CAL_UTIL])
     ok = kf_update(x, p, kh, z, kr[:m], -1 if calibrate else IDX_SCALE, buf[m, KO_Y, :m],
                    buf[m, KO_S:KO_S + m, :m], buf[m, KO_SI:KO_SI + m, :m],
-                   buf[m, KO_K:KO_K + N_STATE, :m], x_post, p_post)
+                   buf[m, KO_K:KO_K + N_STATE, :m], x_post, p_post, tmp3)
     if not ok:
         return float(code | STOP_NONFINITE), float(m), nan, nan, nan, nan, yaw, nan
     if calibrate:

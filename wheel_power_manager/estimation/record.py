@@ -1,8 +1,12 @@
-"""The Estimate of a fused cycle, built without the dataclass constructor's per-field cost."""
+"""The Estimate of a fused cycle, built without the dataclass constructor's per-field cost, on
+output arrays that are reused once nothing refers to them (:class:`OutputRing`)."""
 
 from __future__ import annotations
 
 from dataclasses import fields
+from sys import getrefcount
+
+import numpy as np
 
 from ..core.types import Estimate
 from ..core.vehicle import BoolArray, FloatArray
@@ -35,4 +39,66 @@ def estimate(t: float, v: float, p00: float, a: float, p11: float, yaw: float, g
         "normal_load_n": out[2], "normal_load_var": out[3], "rolling_radius_m": out[4],
         "friction_utilisation": out[5], "friction_peak": out[6], "friction_peak_var": out[7],
         "wheel_valid": valid, "warnings": warnings})
+    return est
+
+
+#: a fused cycle's outputs: the (8, n) array the kernel fills, its rows, the validity
+Outputs = tuple[FloatArray, tuple[FloatArray, ...], BoolArray]
+
+
+def _refs(s: Outputs) -> tuple[int, ...]:
+    out, rows, valid = s
+    return (getrefcount(out), getrefcount(valid), *[getrefcount(r) for r in rows])
+
+
+class OutputRing:
+    """The output arrays of the fused cycles, reused once nothing else refers to them.
+
+    Two allocations and nine views a cycle cost ~9 µs in the replay (cold caches).  A set
+    of arrays is handed out again only when its reference counts are back to those it had
+    when it was made (no Estimate, view or buffer of it is left anywhere), so no estimate
+    shares memory with another one that is still alive; otherwise a fresh set is made."""
+
+    def __init__(self, n_out: int, n: int, size: int = 4) -> None:
+        self._shape = (n_out, n)
+        self._sets = [self._new() for _ in range(size)]
+        self._free = _refs(self._sets[0])
+        self._next = 0
+
+    def __getstate__(self) -> tuple[int, int, int]:
+        # A copy (deepcopy, pickle) would unlink the rows from their array: make new sets.
+        return (*self._shape, len(self._sets))
+
+    def __setstate__(self, state: tuple[int, int, int]) -> None:
+        self.__init__(*state)  # type: ignore[misc]
+
+    def _new(self) -> Outputs:
+        n_out, n = self._shape
+        out = np.empty(self._shape)
+        return out, tuple([out[i] for i in range(n_out)]), np.empty(n, dtype=np.bool_)
+
+    def take(self) -> Outputs:
+        k = self._next
+        sets = self._sets
+        self._next = k + 1 if k + 1 < len(sets) else 0
+        s = sets[k]
+        if _refs(s) != self._free:
+            s = sets[k] = self._new()
+        return s
+
+
+def estimate_rows(t: float, v: float, p00: float, a: float, p11: float, yaw: float,
+                  grade: float, rows: tuple[FloatArray, ...], valid: BoolArray) -> Estimate:
+    """:func:`estimate` of an ordinary cycle (no warnings) on the rows of an
+    :class:`OutputRing` set."""
+    if not _DIRECT:
+        return Estimate(t, v, p00, a, p11, yaw, grade, rows[0], rows[1], rows[2], rows[3],
+                        rows[4], rows[5], rows[6], rows[7], valid, ())
+    est: Estimate = _new(Estimate)
+    est.__dict__.update({
+        "t_s": t, "speed_mps": v, "speed_var": p00, "accel_mps2": a, "accel_var": p11,
+        "yaw_rate_radps": yaw, "grade_rad": grade, "slip": rows[0], "slip_var": rows[1],
+        "normal_load_n": rows[2], "normal_load_var": rows[3], "rolling_radius_m": rows[4],
+        "friction_utilisation": rows[5], "friction_peak": rows[6],
+        "friction_peak_var": rows[7], "wheel_valid": valid, "warnings": ()})
     return est

@@ -54,6 +54,12 @@ KO_Z = KO_Y + 1
 KO_ROWS = KO_Z + 1
 KB_WORK, KB_P, KB_X = 0, MAX_ROWS + 1, MAX_ROWS + 2
 KW_F, KW_Q, KW_H, KW_R = 0, N_STATE, 2 * N_STATE, 2 * N_STATE + MAX_ROWS
+# buf[KB_TMP:KB_TMP + 3]: the kernels' temporaries (every one written before it is read), so
+# that a cycle allocates none of them: eleven small allocations had cost ~2 µs a cycle with
+# the replay's cold caches.  Block KB_TMP: Hᵀ, P Hᵀ, K; +1: I − K H, (I − K H) P, the new P;
+# +2: S, S⁻¹, F x, F P.
+KB_TMP = MAX_ROWS + 3
+N_SCRATCH = 3
 
 
 @kernel("void(float64[:,:], float64[:,:], float64[:,:])")
@@ -68,15 +74,18 @@ def _mul(a: Mat, b: Mat, out: Mat) -> None:
 
 
 @kernel("void(float64[:], float64[:,:], float64[:,:], float64[:,:], float64[:], "
-        "float64[:,:])")
-def kf_predict(x: Mat, p: Mat, f: Mat, q: Mat, x_prior: Mat, p_prior: Mat) -> None:
-    """filterpy's ``predict(F=f, Q=q)``: ``x = F x``, ``P = F P Fᵀ + Q``, in place."""
+        "float64[:,:], float64[:,:,:])")
+def kf_predict(x: Mat, p: Mat, f: Mat, q: Mat, x_prior: Mat, p_prior: Mat, tmp3: Mat
+               ) -> None:
+    """filterpy's ``predict(F=f, Q=q)``: ``x = F x``, ``P = F P Fᵀ + Q``, in place.
+    ``tmp3``: scratch of shape ``(N_SCRATCH, KO_ROWS, N_STATE)`` (buf[KB_TMP:])."""
     n = x.shape[0]
-    fx = np.zeros(n)
+    fx = tmp3[2, 2 * MAX_ROWS]
     for i in range(n):
+        fx[i] = 0.0
         for k in range(n):
             fx[i] += f[i, k] * x[k]
-    fp = np.empty((n, n))
+    fp = tmp3[2, 2 * MAX_ROWS + 1:2 * MAX_ROWS + 1 + n, :n]
     _mul(f, p, fp)
     for i in range(n):
         x[i] = fx[i]
@@ -92,42 +101,44 @@ def kf_predict(x: Mat, p: Mat, f: Mat, q: Mat, x_prior: Mat, p_prior: Mat) -> No
 
 
 @kernel("boolean(float64[:], float64[:,:], float64[:,:], float64[:], float64[:], int64, "
-        "float64[:], float64[:,:], float64[:,:], float64[:,:], float64[:], float64[:,:])")
+        "float64[:], float64[:,:], float64[:,:], float64[:,:], float64[:], float64[:,:], "
+        "float64[:,:,:])")
 def kf_update(x: Mat, p: Mat, h: Mat, z: Mat, r: Mat, consider: int, y: Mat, s: Mat,
-              si: Mat, k: Mat, x_post: Mat, p_post: Mat) -> bool:
+              si: Mat, k: Mat, x_post: Mat, p_post: Mat, tmp3: Mat) -> bool:
     """filterpy's ``update(z, R=diag(r), H=h)`` with the first ``len(z)`` rows of ``h``
     (Joseph form, as filterpy), then ``P = (P + Pᵀ)/2``; ``consider`` ≥ 0 makes that state a
     Schmidt consider state (its gain row is zero; Joseph form is valid for any gain).
-    Writes y, S, SI, K as filterpy leaves them; returns whether x and P are finite."""
+    Writes y, S, SI, K as filterpy leaves them; returns whether x and P are finite.
+    ``tmp3``: scratch as for :func:`kf_predict`."""
     n = x.shape[0]
     m = z.shape[0]
-    ht = np.empty((n, m))
+    ht = tmp3[0, 0:n, :m]
     for i in range(m):
         acc = 0.0
         for j in range(n):
             ht[j, i] = h[i, j]
             acc += h[i, j] * x[j]
         y[i] = z[i] - acc
-    pht = np.empty((n, m))
+    pht = tmp3[0, n:2 * n, :m]
     _mul(p, ht, pht)
-    sm = np.empty((m, m))
+    sm = tmp3[2, 0:m, :m]
     _mul(h[:m, :], pht, sm)
     for i in range(m):
         sm[i, i] += r[i]
-    inv = np.empty((m, m))
+    inv = tmp3[2, MAX_ROWS:MAX_ROWS + m, :m]
     inv[:, :] = np.linalg.inv(sm)
-    kk = np.empty((n, m))
+    kk = tmp3[0, 2 * n:3 * n, :m]
     _mul(pht, inv, kk)
     if consider >= 0:
         kk[consider, :] = 0.0
-    ikh = np.empty((n, n))
+    ikh = tmp3[1, 0:n, :n]
     _mul(kk, h[:m, :], ikh)
     for i in range(n):
         for j in range(n):
             ikh[i, j] = (1.0 if i == j else 0.0) - ikh[i, j]
-    tmp = np.empty((n, n))
+    tmp = tmp3[1, n:2 * n, :n]
     _mul(ikh, p, tmp)
-    p_new = np.empty((n, n))
+    p_new = tmp3[1, 2 * n:3 * n, :n]
     _mul(tmp, ikh.T, p_new)
     finite = True
     for i in range(n):
@@ -164,7 +175,8 @@ class SpeedFilter:
         self._s = settings
         self._grade_prior = grade_prior_rad
         self._kf = KalmanFilter(dim_x=N_STATE, dim_z=1)
-        self.buf = b = np.zeros((MAX_ROWS + 3, KO_ROWS, N_STATE))
+        self.buf = b = np.zeros((KB_TMP + N_SCRATCH, KO_ROWS, N_STATE))
+        self._tmp3 = b[KB_TMP:KB_TMP + N_SCRATCH]
         w = b[KB_WORK]
         self._f = w[KW_F:KW_F + N_STATE]
         self._f[:] = np.eye(N_STATE)
@@ -177,6 +189,10 @@ class SpeedFilter:
         self._out = [(b[m, KO_Y, :m], b[m, KO_S:KO_S + m, :m], b[m, KO_SI:KO_SI + m, :m],
                       b[m, KO_K:KO_K + N_STATE, :m], b[m, KO_Z, :m])
                      for m in range(MAX_ROWS + 1)]
+        #: what publish(m) sets on filterpy (one dict update: its attributes are plain)
+        self._pub = [{"y": y, "S": s_, "SI": si, "K": k, "z": z, "_log_likelihood": None,
+                      "_likelihood": None, "_mahalanobis": None}
+                     for y, s_, si, k, z in self._out]
         #: filterpy's x, x_prior, x_post and P, P_prior, P_post, bound by initialise()
         self._xs = (b[KB_X, 0], b[KB_X, 1], b[KB_X, 2])
         self._ps = (b[KB_P, 0:N_STATE], b[KB_P, N_STATE:2 * N_STATE],
@@ -244,7 +260,7 @@ class SpeedFilter:
         q[3, 3] = s.bias_psd * dt_s
         q[4, 4] = s.radius_psd * dt_s
         kf = self._kf
-        kf_predict(kf.x, kf.P, self._f, q, kf.x_prior, kf.P_prior)
+        kf_predict(kf.x, kf.P, self._f, q, kf.x_prior, kf.P_prior, self._tmp3)
         self._rows = 0
 
     def add_row(self, h: tuple[float, float, float, float, float], z: float,
@@ -273,18 +289,14 @@ class SpeedFilter:
         y, s, si, k, z = self._out[m]
         z[:] = self._z[:m]
         ok = kf_update(kf.x, kf.P, self._h, z, self._r[:m], -1 if learn_scale else IDX_SCALE,
-                       y, s, si, k, kf.x_post, kf.P_post)
+                       y, s, si, k, kf.x_post, kf.P_post, self._tmp3)
         self.publish(m)
         return bool(ok)
 
     def publish(self, m: int) -> None:
         """Point filterpy's y, S, SI, K, z at the results of the ``m``-row update that was
         just made (as filterpy's update leaves them)."""
-        kf = self._kf
-        kf.y, kf.S, kf.SI, kf.K, kf.z = self._out[m]
-        kf._log_likelihood = None
-        kf._likelihood = None
-        kf._mahalanobis = None
+        self._kf.__dict__.update(self._pub[m])
 
     def take_scale(self) -> float:
         """Hand the estimated common radius error over to the radii and reset it to 0."""
