@@ -32,18 +32,19 @@ QUEUE = 256
 
 ChannelWriter = Callable[[int, bytes], None]
 MultiWriter = Callable[[int, Sequence[int], Sequence[bytes]], None]
+FixedWriter = Callable[[int, Sequence[bytes]], None]
 
 
 class McapQueue:
     """Queued messages of one open MCAP bag (``writer``: rosbags' ``Writer``)."""
 
-    def __init__(self, writer: Any, counts: dict[str, int], path: str,
-                 is_open: Callable[[], bool]) -> None:
+    def __init__(self, writer: Any, counts: dict[str, int], path: str) -> None:
         self._w = writer
         self._storage = writer.storage
         self._counts = counts
         self._path = path
-        self._is_open = is_open
+        #: False once the bag is closed (BagWriter sets it: a flag, not a call per put)
+        self.open = True
         #: (receive time, channel ids, CDRs) of each put not framed yet
         self._queue: list[tuple[int, Sequence[int], Sequence[bytes]]] = []
         self._topics: dict[int, str] = {}
@@ -54,7 +55,7 @@ class McapQueue:
         cids = (cid,)
 
         def put(t_ns: int, data: bytes) -> None:
-            if not self._is_open():
+            if not self.open:
                 raise BagError(f"{self._path}: bag is not open for writing")
             queue.append((t_ns, cids, (data,)))
             if len(queue) >= QUEUE:
@@ -71,7 +72,7 @@ class McapQueue:
         all_cids = tuple(cids)
 
         def put(t_ns: int, indices: Sequence[int], datas: Sequence[bytes]) -> None:
-            if not self._is_open():
+            if not self.open:
                 raise BagError(f"{self._path}: bag is not open for writing")
             key = indices if isinstance(indices, tuple) else tuple(indices)
             plan = plans.get(key)
@@ -80,6 +81,27 @@ class McapQueue:
             if len(plan) != len(datas):
                 raise BagError(f"{self._path}: {len(datas)} messages for {len(plan)} topics")
             queue.append((t_ns, plan, tuple(datas)))
+            if len(queue) >= QUEUE:
+                self.flush()
+
+        return put
+
+    def fixed(self, cids: Sequence[int], topics: Sequence[str]) -> FixedWriter:
+        """A writer of one message on each of ``cids`` at once: ``put(t_ns, cdrs)`` (the
+        plan fixed once, not looked up per call)."""
+        for cid, topic in zip(cids, topics, strict=True):
+            self._topics[cid] = topic
+        queue = self._queue
+        plan = tuple(cids)
+        k = len(plan)
+
+        def put(t_ns: int, datas: Sequence[bytes]) -> None:
+            if not self.open:
+                raise BagError(f"{self._path}: bag is not open for writing")
+            if len(datas) != k:
+                raise BagError(f"{self._path}: {len(datas)} messages for {k} topics")
+            # a tuple is kept as it is (immutable), anything else copied
+            queue.append((t_ns, plan, datas if type(datas) is tuple else tuple(datas)))
             if len(queue) >= QUEUE:
                 self.flush()
 
@@ -99,22 +121,25 @@ class McapQueue:
         msgs = chunk.msgs
         offset = bio.tell()
         parts: list[bytes] = []
-        append = parts.append
+        extend = parts.extend
         lo, hi = chunk.message_start_time, chunk.message_end_time
         try:
             for t_ns, cids, datas in queue:
                 tally[cids] = tally.get(cids, 0) + 1
+                # the put's messages share its time: the chunk's first and last times are
+                # updated once per put, after its messages (``start``: where this put's
+                # messages in the current chunk begin)
+                start = offset
                 for cid, data in zip(cids, datas, strict=True):
-                    if t_ns < lo:
-                        lo = t_ns
-                    if t_ns > hi:
-                        hi = t_ns
                     msgs[cid].append((t_ns, offset))
                     n = len(data)
-                    append(pack(5, 22 + n, cid, 0, t_ns, t_ns))
-                    append(data)
+                    extend((pack(5, 22 + n, cid, 0, t_ns, t_ns), data))
                     offset += 31 + n
                     if offset > MCAP_CHUNK_BYTES:
+                        if t_ns < lo:
+                            lo = t_ns
+                        if t_ns > hi:
+                            hi = t_ns
                         bio.write(b"".join(parts))
                         parts.clear()
                         self._times(chunk, lo, hi)
@@ -122,8 +147,13 @@ class McapQueue:
                         chunk = storage.chunk  # a new one
                         bio = chunk.bio
                         msgs = chunk.msgs
-                        offset = bio.tell()
+                        start = offset = bio.tell()
                         lo, hi = chunk.message_start_time, chunk.message_end_time
+                if offset != start:  # some of the put's messages are in the current chunk
+                    if t_ns < lo:
+                        lo = t_ns
+                    if t_ns > hi:
+                        hi = t_ns
             bio.write(b"".join(parts))
             self._times(chunk, lo, hi)
         except Exception as exc:  # OSError (disk full)

@@ -91,6 +91,9 @@ _DIAGNOSTICS = absolute(topics.DIAGNOSTICS)
 #: the numbers of the allocation status, as AllocationEncoder.status_msg formats them
 _STATUS_NUMBERS = "\x00".join(("%.1f", "%.1f", "%.1f", "%.1f", "%s", "%.1f", "%.1f", "%.4f",
                                 "%.4f"))
+#: the allocation status's values in the encoder's order, joined by NULs
+_STATUS_VALUES = "\x00".join(("%s", "%s", "%.1f", "%.1f", "%.1f", "%.1f", "%s", "%s", "%s",
+                               "%.1f", "%.1f", "%.4f", "%.4f"))
 #: OUTPUT_TOPICS indices of a cycle's commands, and of the commands and status topics
 _COMMAND_INDICES = (0, 1)
 _STATUS_INDICES = tuple(range(9))
@@ -104,12 +107,13 @@ class _Every:
 
     def __init__(self, rate_hz: float) -> None:
         self.period_s = 1.0 / rate_hz if rate_hz > 0.0 else 0.0
-        self._next_s = -math.inf
+        #: the first time due (a caller may compare with it before calling :meth:`due`)
+        self.next_s = -math.inf
 
     def due(self, t_s: float) -> bool:
-        if t_s < self._next_s:
+        if t_s < self.next_s:
             return False
-        self._next_s = max(self._next_s + self.period_s, t_s)
+        self.next_s = max(self.next_s + self.period_s, t_s)
         return True
 
 
@@ -145,7 +149,11 @@ class OutputRecorder:
         for topic, msgtype in OUTPUT_TOPICS:
             writer.add_topic(topic, msgtype)
         self._puts = {topic: writer.channel(topic) for topic, _ in OUTPUT_TOPICS}
-        self._put_many = writer.channels([topic for topic, _ in OUTPUT_TOPICS])
+        #: the per-cycle writers: the commands, and the commands with the status topics
+        self._put_commands = writer.fixed_channels([OUTPUT_TOPICS[i][0]
+                                                    for i in _COMMAND_INDICES])
+        self._put_status = writer.fixed_channels([OUTPUT_TOPICS[i][0]
+                                                  for i in _STATUS_INDICES])
         #: the last cycle's pipeline levels (unchanged levels: nothing to compare)
         self._last_levels: tuple[tuple[str, int], ...] | None = None
         self._n = vehicle.n_wheels
@@ -179,13 +187,16 @@ class OutputRecorder:
         b, m = out.balance, out.mobility
         self.trip.add(t_s, out.estimate.speed_mps, b.engine_w, b.wheel_input_w, b.output_w,
                       b.slip_loss_w, b.driveline_loss_w, m.p_x, m.p_mu)
-        status_due = self._status.due(t_s)
+        # (the rates' and the levels' usual answers without a call)
+        status = self._status
+        status_due = not t_s < status.next_s and status.due(t_s)
         if self.fast:
             self._record_fast(out, t_ns, status_due)
         else:
             self._record_reference(out, t_ns, status_due)
-        changed = self._levels_changed(out)
-        if self._diag.due(t_s) or changed:
+        changed = out.diagnostic_levels != self._last_levels and self._levels_changed(out)
+        diag = self._diag
+        if (not t_s < diag.next_s and diag.due(t_s)) or changed:
             self._diagnostics(out, t_ns)
 
     # -- the per-cycle path -------------------------------------------------------------------
@@ -203,18 +214,22 @@ class OutputRecorder:
         h = self._heads
         torque = self._torque_bytes(out.command.torque_nm)
         cmd = h[0] + torque
-        wcmd = b"".join((h[1], stamp_bytes(out.t_s), h[2], torque))
+        t_s = out.t_s
+        stamp = stamp_bytes(t_s)
+        wcmd = b"".join((h[1], stamp, h[2], torque))
         if not status_due:
-            self._put_many(t_ns, _COMMAND_INDICES, (cmd, wcmd))
+            self._put_commands(t_ns, (cmd, wcmd))
             return
         e, a = out.estimate, out.allocation
         est = estimate_bytes(e)
         wheels = wheels_bytes(a)
         if len(est) != self._est_size or len(wheels) != self._wheels_size:
             raise BagError("estimate or allocation of another size than the first cycle's")
-        self._put_many(t_ns, _STATUS_INDICES, (
+        # the estimate is usually the cycle's own time: the same stamp
+        e_stamp = stamp if e.t_s == t_s else stamp_bytes(e.t_s)
+        self._put_status(t_ns, (
             cmd, wcmd, h[3] + est,
-            b"".join((h[4], stamp_bytes(e.t_s), h[5], velocity_bytes(e))),
+            b"".join((h[4], e_stamp, h[5], velocity_bytes(e))),
             self._status_bytes(a), h[6] + wheels,
             h[7] + EFFICIENCY.pack(*efficiency_values(out.balance, out.consumption_per_km)),
             h[8] + MOBILITY.pack(*mobility_values(out.mobility)),
@@ -233,15 +248,22 @@ class OutputRecorder:
                           if f)
                  if True in flags else "")
         solve = "0.0" if self.deterministic else f"{r.solve_time_us:.1f}"
-        # one %-format for the numbers (the encoder's f-strings, same digits)
+        message = status + (f": {r.message}" if r.message else "")
+        # one %-format for all the values, joined (the encoder's f-strings, same digits)
+        out = self._status_cdr.encode_joined(level, message, _STATUS_VALUES % (
+            self.strategy, status, r.total_force_n, r.unallocated_force_n, r.yaw_moment_nm,
+            r.unallocated_yaw_moment_nm, sat_s, solve, r.iterations, r.slip_loss_w,
+            r.driveline_loss_w, r.p_x, r.p_mu))
+        if out is not None:
+            return out
+        # a value holding a NUL (the strategy's name): value by value
         total, unalloc, yaw, unalloc_yaw, its, slip_loss, drl_loss, p_x, p_mu = (
             _STATUS_NUMBERS % (r.total_force_n, r.unallocated_force_n, r.yaw_moment_nm,
                                r.unallocated_yaw_moment_nm, r.iterations, r.slip_loss_w,
                                r.driveline_loss_w, r.p_x, r.p_mu)).split("\x00")
         values = (self.strategy, status, total, unalloc, yaw, unalloc_yaw, sat_s, solve, its,
                   slip_loss, drl_loss, p_x, p_mu)
-        return self._status_cdr.encode(level, status + (f": {r.message}" if r.message else ""),
-                                       values)
+        return self._status_cdr.encode(level, message, values)
 
     # -- the reference path (first cycle, and the fallback) -------------------------------------
     def _record_reference(self, out: CycleOutput, t_ns: int, status_due: bool) -> None:

@@ -90,6 +90,9 @@ class DiagnosticStatusEncoder:
         self._hardware_id = _string_block(hardware_id)[0] + _U32.pack(len(keys))
         self._keys = [_string_block(k)[0] for k in keys]
         self._blocks: dict[str, tuple[bytes, int]] = {}
+        #: value lengths → the struct of the KeyValue sequence and its arguments (the
+        #: strings left empty)
+        self._packers: dict[tuple[int, ...], tuple[struct.Struct, list[bytes | int]]] = {}
 
     def _block(self, text: str) -> tuple[bytes, int]:
         b = self._blocks.get(text)
@@ -104,22 +107,57 @@ class DiagnosticStatusEncoder:
         if len(values) != len(keys):
             raise BagError(f"diagnostic status: {len(values)} values for "
                            f"{len(keys)} keys")
-        parts = [CDR_LE, _LEVELS[level], self._name, self._block(message)[0],
-                 self._hardware_id]
         # values change every cycle (forces, losses): encoded inline, not cached, in one
         # encode (a value holding a NUL, which would break the split, goes one by one)
-        raws = "\x00".join(values).encode().split(b"\x00")
-        if len(raws) != len(keys):
-            raws = [v.encode() for v in values]
+        out = self.encode_joined(level, message, "\x00".join(values))
+        if out is not None:
+            return out
+        parts = [CDR_LE, _LEVELS[level], self._name, self._block(message)[0],
+                 self._hardware_id]
         extend = parts.extend
         lengths = _LENGTHS
         pad = 0
-        for k, raw in zip(keys, raws, strict=True):
+        for k, raw in zip(keys, [v.encode() for v in values], strict=True):
             n = len(raw) + 1
             pad = -n & 3
             extend((k, lengths[n] if n < 256 else _U32.pack(n), raw, _NULS[pad]))
         out = b"".join(parts)
         return out[:len(out) - pad] if pad else out
+
+    def encode_joined(self, level: int, message: str, joined: str) -> bytes | None:
+        """:meth:`encode` of the values joined by NULs; None when ``joined`` does not split
+        into one value per key (a value holding a NUL: use :meth:`encode`)."""
+        raws = joined.encode().split(b"\x00")
+        if len(raws) != len(self._keys):
+            return None
+        # The KeyValue sequence in one struct call: a struct per combination of value
+        # lengths (they repeat: the same numbers of digits), its "s" fields padding each
+        # string with its NUL and alignment.
+        lens = tuple(map(len, raws))
+        packer = self._packers.get(lens)
+        if packer is None:
+            packer = self._packer(lens)
+        st, args = packer
+        args = args.copy()
+        args[2::3] = raws  # (key block, length, string) by value
+        return b"".join((CDR_LE, _LEVELS[level], self._name, self._block(message)[0],
+                         self._hardware_id, st.pack(*args)))
+
+    def _packer(self, lens: tuple[int, ...]) -> tuple[struct.Struct, list[bytes | int]]:
+        if len(self._packers) >= self.CACHE:
+            self._packers.clear()
+        fields = ["<"]
+        last = len(lens) - 1
+        for i, (k, n) in enumerate(zip(self._keys, lens, strict=True)):
+            # key block, length (with the NUL), the string, its NUL and padding (the
+            # message's last string goes without its padding)
+            size = n + 1 if i == last else (n + 1 + (-(n + 1) & 3))
+            fields.append(f"{len(k)}sI{size}s")
+        args: list[bytes | int] = []
+        for k, n in zip(self._keys, lens, strict=True):
+            args += (k, n + 1, b"")  # the string is this message's
+        packer = self._packers[lens] = (struct.Struct("".join(fields)), args)
+        return packer
 
 
 #: CDR string lengths (with the NUL) of the short strings

@@ -42,6 +42,8 @@ _SQLITE_COMMIT_EVERY = 5000
 ChannelWriter = Callable[[int, bytes], None]
 #: writes messages at one time on several topics: (receive time ns, topic indices, CDRs)
 MultiWriter = Callable[[int, Sequence[int], Sequence[bytes]], None]
+#: writes one message on each of a fixed list of topics at one time: (receive time ns, CDRs)
+FixedWriter = Callable[[int, Sequence[bytes]], None]
 
 
 class BagWriter:
@@ -99,6 +101,8 @@ class BagWriter:
         except Exception as exc:  # rosbags WriterError, OSError
             raise BagError(f"cannot create bag {self.path}: {exc}") from exc
         self._writer = writer
+        if self._queue is not None:
+            self._queue.open = True
 
     def set_custom_data(self, key: str, value: str) -> None:
         """Free-form key/value stored in metadata.yaml (replay settings, issues...)."""
@@ -180,10 +184,28 @@ class BagWriter:
 
         return put
 
+    def fixed_channels(self, topics: Sequence[str]) -> FixedWriter:
+        """A writer of one message on each of ``topics`` at once: ``put(t_ns, cdrs)`` writes
+        ``cdrs[k]`` on ``topics[k]``, in that order — :meth:`channels` with the indices
+        fixed (a cycle's commands, its status topics)."""
+        singles = [self.channel(t) for t in topics]
+        w = self._require_open()
+        if self._puts_are_mcap:
+            return self._mcap_queue(w).fixed([self._conns[t].id for t in topics], topics)
+
+        def put(t_ns: int, datas: Sequence[bytes]) -> None:
+            if len(datas) != len(singles):
+                raise BagError(f"{self.path}: {len(datas)} messages for {len(singles)} "
+                               f"topics")
+            for single, data in zip(singles, datas, strict=True):
+                single(t_ns, data)
+
+        return put
+
     def _mcap_queue(self, w: Writer) -> McapQueue:
         if self._queue is None:
             self._install_chunk_closer(w.storage)
-            self._queue = McapQueue(w, self._counts, str(self.path), lambda: self.is_open)
+            self._queue = McapQueue(w, self._counts, str(self.path))
         return self._queue
 
     @staticmethod
@@ -229,14 +251,14 @@ class BagWriter:
         """Write the index and metadata.yaml.  Safe to call twice and after a failure."""
         w = self._writer
         if w is None or self._closed:
-            self._writer = None
+            self._set_closed()
             return
         failed: BagError | None = None
         try:
             self._sync_counts()  # the queued messages
         except BagError as exc:
             failed = exc  # still finish the bag with what it has
-        self._writer = None
+        self._set_closed()
         self._closed = True
         try:
             w.close()
@@ -244,6 +266,11 @@ class BagWriter:
             raise BagError(f"{self.path}: cannot finish the bag: {exc}") from exc
         if failed is not None:
             raise failed
+
+    def _set_closed(self) -> None:
+        self._writer = None
+        if self._queue is not None:
+            self._queue.open = False  # its writers refuse messages from now on
 
     def _require_open(self) -> Writer:
         if self._writer is None:
