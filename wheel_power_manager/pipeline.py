@@ -9,17 +9,18 @@ The split deployment estimates in another process: :meth:`Pipeline.step_from_est
 on an estimate made elsewhere.
 
 Each step has its Python form (``_accept_estimate``, ``_traction``, ``SafetyGate.apply``,
-``CycleMonitor.evaluate``) and, for the usual case, a fused compiled form
-(pipeline_kernels.py, cycle_tail.py): the estimate's intake with the inverse dynamics, and the
-gate with the monitor, one kernel call each; a baseline allocator's whole cycle after the
-intake is one call (baseline_step.py).  A fused form that declines (odd types, wrong
-lengths, anything not finite where it matters) changes nothing and the Python form runs,
-deciding and raising as it always did; test_pipeline_fast compares the two bit for bit.
+``CycleMonitor.evaluate``) and, for the usual case, a fused compiled form (pipeline_kernels,
+cycle_tail.py: the intake with the inverse dynamics, the gate with the monitor); the cycle
+after the intake is one call for a baseline allocator (baseline_step.py), and with it for
+the optimal one (optimal_step.py).  A fused form that declines (odd types, wrong lengths,
+anything not finite where it matters) changes nothing and the Python form runs, deciding
+and raising as it always did; test_pipeline_fast compares the two bit for bit.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -57,6 +58,7 @@ from .errors import InputError, WpmError
 from .estimation import WheelStateEstimator
 from .estimation.fallback import prior_estimate
 from .monitor import CycleMonitor
+from .optimal_step import OptimalStep, optimal_step_for
 from .pipeline_kernels import (
     ACCEPT_BAD_ESTIMATE,
     ACCEPT_BAD_SPEEDS,
@@ -75,6 +77,7 @@ _ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
 _GATE_OK = Diagnostic("safety_gate", OK, "torque enabled")
 #: stands in for the wheel speeds when none are known (the kernels do not read it then)
 _NO_SPEEDS = np.zeros(0)
+Allocate = Callable[[AllocationProblem], AllocationResult]
 # new_record written out in the cycle (see cycle_tail.py)
 _new = object.__new__
 _set = object.__setattr__
@@ -83,9 +86,8 @@ _set = object.__setattr__
 class Pipeline:
     """The product's control cycle for one vehicle on one (prior) terrain."""
 
-    #: the cycle's fused calls (pipeline_kernels, cycle_tail.py); False runs every step's Python
-    #: path (_accept_estimate, _traction, SafetyGate.apply, CycleMonitor.evaluate), which
-    #: the tests compare them with
+    #: the cycle's fused calls; False runs every step's Python path (_accept_estimate,
+    #: _traction, SafetyGate.apply, CycleMonitor.evaluate), which the tests compare them with
     _fast_paths = True
 
     def __init__(self, vehicle: VehicleParams, terrain: TerrainSpec,
@@ -115,10 +117,8 @@ class Pipeline:
         #: "a1_left,a2_left" for each pattern of saturated wheels seen so far
         self._saturated_text: dict[bytes, str] = {}
         # The vehicle's and the terrain's part of every allocation problem (efficiencies,
-        # limits masked to the driven wheels, y, tyre constants), made once by build_problem
-        # (29 µs a call for 8 wheels); each cycle puts copies of the estimate's arrays next to
-        # it.  The problem is a frozen record that nothing downstream writes into, so the
-        # cycles share the constant arrays.
+        # limits, y, tyre constants), made once by build_problem (29 µs a call): the cycles'
+        # problems (frozen, never written into) share these arrays.
         self._problem_base = build_problem(
             vehicle, speed_mps=0.0, required_force_n=0.0,
             normal_load_n=self._prior.normal_load_n, friction=self._prior.friction_peak,
@@ -142,8 +142,9 @@ class Pipeline:
         self._tail = CycleTail(self._monitor, self._n)
         self._step_settings: GateSettings | None = None
         self._step_key: tuple[float, float] | None = None
-        #: the one-call cycle for a baseline allocator (baseline_step.py), else None
+        #: the one-call cycle for a baseline or the optimal allocator, else None
         self._baseline_step = baseline_step_for(self)
+        self._optimal_step = optimal_step_for(self)
 
     @property
     def period_s(self) -> float:
@@ -161,8 +162,8 @@ class Pipeline:
         """Run one control cycle at ``t_s`` (s, caller's clock).  ``frame`` None: no new
         sensor data (the watchdog); the cycle runs on the newest estimate."""
         diags = self._take_inputs(t_s, demand)
-        # the one-call cycle while the allocator is still the baseline it was made for
-        fused = self._baseline_step if self._fast_paths else None
+        # the one-call cycle while the allocator is still the one it was made for
+        fused = (self._baseline_step or self._optimal_step) if self._fast_paths else None
         if fused is not None and not fused.usable(self.allocator):
             fused = None
         traction = None
@@ -170,17 +171,17 @@ class Pipeline:
             applied = self.gate.last_torque_nm if self._closed_loop else None
             estimate = self.estimator.step(frame, applied_torque_nm=applied)
             speeds = frame.wheel_speed_radps
+            if isinstance(fused, OptimalStep):  # the intake too in its call
+                out = fused.run(self, t_s, diags, (frame.t_s, estimate, speeds))
+                return self._cycle(t_s, diags, None) if out is None else out
             accepted = False
             if self._fast_paths:  # the inverse dynamics in the same call (or in fused's)
                 accepted, traction = self._accept_fast(frame.t_s, estimate, speeds,
                                                        fused is None)
             if not accepted:
                 self._accept_estimate(frame.t_s, estimate, speeds)
-        if fused is not None:
-            out = fused.run(self, t_s, diags)
-            if out is not None:
-                return out
-        return self._cycle(t_s, diags, traction)
+        out = fused.run(self, t_s, diags) if fused is not None else None
+        return self._cycle(t_s, diags, traction) if out is None else out
 
     def supply_estimate(self, t_s: float, estimate: Estimate,
                         wheel_speed_radps: FloatArray | None = None) -> None:
@@ -226,7 +227,7 @@ class Pipeline:
         return diags
 
     def _cycle(self, t_s: float, diags: list[Diagnostic | DeferredDiagnostic],
-               traction: TractionDemand | None) -> CycleOutput:
+               traction: TractionDemand | None, finish: Allocate | None = None) -> CycleOutput:
         """Everything after the estimator: inverse dynamics (``traction`` when already made
         on this cycle's estimate and demand), allocation, gate, monitor."""
         estimate = self._estimate
@@ -247,7 +248,7 @@ class Pipeline:
             traction = traction_fast(self._f, self._vehicle_consts, self._demand, estimate)
         if traction is None:  # something not finite or not a float: raises as it did
             traction = self._traction(estimate)
-        allocation = self._allocate(estimate, traction, diags)
+        allocation = self._allocate(estimate, traction, diags, finish)
         speeds = self._wheel_speed
         tail = (self._tail.run(self.gate, t_s, allocation.torque_nm, speeds, estimate,
                                traction.resistance_n, wheel_fresh, demand_fresh)
@@ -344,8 +345,7 @@ class Pipeline:
         return traction_python(self.vehicle, self._f, self._demand, estimate)
 
     def _rate_step(self) -> FloatArray:
-        """The gate's rate step for our period, as step_up_view makes it, checked by its key
-        (the settings, the limits or another caller's period change it)."""
+        """The gate's rate step for our period as step_up_view makes it, checked by its key."""
         gate = self.gate
         st = gate.settings
         if st is not self._step_settings:
@@ -355,13 +355,14 @@ class Pipeline:
                 else gate.step_up_view(self._period))
 
     def _allocate(self, estimate: Estimate, traction: TractionDemand,
-                  diags: list[Diagnostic | DeferredDiagnostic]) -> AllocationResult:
+                  diags: list[Diagnostic | DeferredDiagnostic], finish: Allocate | None = None
+                  ) -> AllocationResult:
+        # (``finish``: in place of the allocator, the end of a cycle run by optimal_step.py)
         d = self._demand
         yaw = None
         if d is not None and (d.yaw_moment_nm is not None or d.yaw_accel_radps2 != 0.0):
             yaw = float(traction.yaw_moment_nm)
-        tire_b, tire_c, tire_e, eta_pos, eta_neg, t_max, t_min, p_max, y_m = \
-            self._problem_consts
+        tire_b, tire_c, tire_e, eta_pos, eta_neg, t_max, t_min, p_max, y_m = self._problem_consts
         gate = self.gate
         step = self._rate_step()
         # The estimate's arrays go in as they are (the allocator copies what it stages and
@@ -381,7 +382,7 @@ class Pipeline:
             "max_torque_step_nm": step,
             "wheel_speed_radps": self._wheel_speed})
         try:
-            result = self.allocator.allocate(problem)
+            result = (self.allocator.allocate if finish is None else finish)(problem)
         except WpmError as exc:
             # The gate gets zeros and ramps down; the status says why.
             diags.append(Diagnostic("allocator", ERROR, f"allocation failed: {exc}"))

@@ -35,6 +35,8 @@ _EMPTY = np.zeros(0)
 _OPTIMAL = AllocationStatus.OPTIMAL
 _new_object = object.__new__
 _set_attribute = object.__setattr__
+#: stands in for the problem where result_message does not read it
+_NO_PROBLEM: AllocationProblem = _new_object(AllocationProblem)
 
 if TYPE_CHECKING:
     from .qp import OptimalAllocator
@@ -106,6 +108,26 @@ def run_native(alloc: OptimalAllocator, problem: AllocationProblem) -> Allocatio
         return None
     alloc._warm = False
     return _rare(alloc, problem, alloc._info.tolist(), (torque, saturated, force_out, slip_out))
+
+
+def usual_message(iterations: int, osqp_iterations: int) -> str:
+    """The message of a usual cycle's result (no note, no mobility mode), as run_native
+    makes it (result_message reads nothing of the problem then)."""
+    key = (iterations, osqp_iterations)
+    msg = _COUNTS.get(key)
+    if msg is None:
+        msg = _COUNTS[key] = result_message(_NO_PROBLEM, False, False, 0.0, "", iterations,
+                                            osqp_iterations)
+    return msg
+
+
+def finish_rare(alloc: OptimalAllocator, problem: AllocationProblem,
+                outputs: tuple[np.ndarray, ...]) -> AllocationResult:
+    """What run_native does after a native_cycle call on ``problem`` whose outcome is
+    neither a staging code nor OUT_USUAL (the call made elsewhere: optimal_step.py), from
+    the buffers it left and its output arrays ``outputs`` (torque, saturated, force, slip)."""
+    alloc._warm = False
+    return _rare(alloc, problem, alloc._info.tolist(), outputs)
 
 
 def _rare(alloc: OptimalAllocator, problem: AllocationProblem, t: list[float],
