@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
-from wheel_power_manager.core.types import AllocationProblem
+from wheel_power_manager.core.types import AllocationProblem, AllocationResult
 
 
 def random_problem(rng: np.random.Generator, n: int, *, rate: bool, yaw: bool = False,
@@ -29,3 +31,19 @@ def random_problem(rng: np.random.Generator, n: int, *, rate: bool, yaw: bool = 
         max_torque_step_nm=rng.uniform(0.0, 3e3, n) if rate else None,
         wheel_speed_radps=(rng.uniform(5.0, 40.0, n) if wheel_speeds and rng.random() < 0.5
                            else None))
+
+
+def assert_same_result(a: AllocationResult, b: AllocationResult) -> None:
+    """Two allocation results equal field by field, bit for bit and of the same types,
+    but for the solve time (OSQP's clock)."""
+    for f in dataclasses.fields(AllocationResult):
+        if f.name == "solve_time_us":
+            continue
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        assert type(x) is type(y), f.name
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), f.name
+        elif isinstance(x, float):
+            assert np.float64(x).tobytes() == np.float64(y).tobytes(), f.name
+        else:
+            assert x == y, f.name

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from alloc_problems import random_problem
+from alloc_problems import assert_same_result, random_problem
 
 from wheel_power_manager.allocation import make_allocator
 from wheel_power_manager.allocation.baselines import _Baseline
@@ -51,17 +51,7 @@ def _odd(rng: np.random.Generator, prob: AllocationProblem) -> AllocationProblem
     return dataclasses.replace(prob, wheel_speed_radps=np.full(N + 1, 10.0))
 
 
-def _same_result(a: AllocationResult, b: AllocationResult) -> None:
-    for f in dataclasses.fields(AllocationResult):
-        if f.name == "solve_time_us":  # OSQP's clock
-            continue
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if isinstance(x, np.ndarray):
-            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), f.name
-        elif isinstance(x, float):
-            assert np.float64(x).tobytes() == np.float64(y).tobytes(), f.name
-        else:
-            assert x == y, f.name
+_same_result = assert_same_result
 
 
 def _outcome(fn: Any, prob: AllocationProblem) -> AllocationResult | str:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from alloc_problems import random_problem
+from alloc_problems import assert_same_result, random_problem
 
 from wheel_power_manager.allocation import osqp_native
 from wheel_power_manager.allocation.native_kernels import native_cycle
@@ -18,25 +18,14 @@ from wheel_power_manager.allocation.osqp_workspace import OsqpWorkspace
 from wheel_power_manager.allocation.qp import OptimalAllocator
 from wheel_power_manager.allocation.qp_layout import qp_layout
 from wheel_power_manager.allocation.settings import AllocatorSettings
-from wheel_power_manager.core.types import AllocationProblem, AllocationResult
+from wheel_power_manager.core.types import AllocationProblem
 
 SETTINGS = dict(verbose=False, warm_starting=True, polishing=False, max_iter=60,
                 time_limit=1e-2, eps_abs=1e-6, eps_rel=1e-6, adaptive_rho=True,
                 adaptive_rho_interval=25, check_termination=1, scaling=0)
 
 
-def _same_result(a: AllocationResult, b: AllocationResult) -> None:
-    for f in dataclasses.fields(AllocationResult):
-        if f.name == "solve_time_us":  # OSQP's clock
-            continue
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        assert type(x) is type(y), f.name
-        if isinstance(x, np.ndarray):
-            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), f.name
-        elif isinstance(x, float):
-            assert np.float64(x).tobytes() == np.float64(y).tobytes(), f.name
-        else:
-            assert x == y, f.name
+_same_result = assert_same_result
 
 
 def _same_state(a: OptimalAllocator, b: OptimalAllocator) -> None:

@@ -179,3 +179,25 @@ class CycleTail:
             "p_x": p_x, "p_mu": p_mu, "max_traction_n": drive, "grip_traction_n": grip,
             "resistance_n": resistance})
         return command, balance, mobility, per_km
+
+
+def demand_terms(d: Demand | None) -> tuple[float, float, bool, float | None, bool, float,
+                                              float, float]:
+    """The demand as the fused cycles (baseline_step.py, optimal_step.py) read it, the way
+    Pipeline._traction and Pipeline._allocate read it: (acceleration, yaw acceleration,
+    whether the problem gets a yaw moment, the demanded force or None, whether there is one,
+    that force as a float (0 without), the yaw moment that goes with it as a float, and as
+    the demand holds it (the record keeps that))."""
+    if d is None:
+        return 0.0, 0.0, False, None, False, 0.0, 0.0, 0.0
+    yaw_acc = d.yaw_accel_radps2
+    force_n = d.force_n
+    yaw_nm = d.yaw_moment_nm
+    # (Pipeline._allocate: the yaw moment goes into the problem)
+    has_yaw = yaw_nm is not None or yaw_acc != 0.0
+    if force_n is None:
+        return d.accel_x_mps2, yaw_acc, has_yaw, None, False, 0.0, 0.0, 0.0
+    # the demand's yaw moment where it gives the force (the record keeps it as it is)
+    force_yaw_raw = yaw_nm if yaw_nm is not None else 0.0
+    return (d.accel_x_mps2, yaw_acc, has_yaw, force_n, True, float(force_n),
+            float(force_yaw_raw), force_yaw_raw)

@@ -43,6 +43,7 @@ from .core.types import (
     TorqueCommand,
 )
 from .core.vehicle import FloatArray
+from .cycle_tail import demand_terms
 from .diagnostics import ALLOCATION_LEVEL, ERROR, OK, STALE, WARN, DeferredDiagnostic, Diagnostic
 from .diagnostics import allocator_diagnostic as _alloc_diag
 from .errors import InputError
@@ -138,24 +139,8 @@ class OptimalStep:
             usable = np.empty(self._n)
             valid = estimate.wheel_valid
         demand_fresh = (t_s - p._demand_rx_t_s) <= p._stale_demand_s
-        d = p._demand
-        force_n: float | None = None
-        yaw_nm: float | None = None
-        if d is None:
-            accel = yaw_acc = 0.0
-            has_yaw = False
-        else:
-            accel = d.accel_x_mps2
-            yaw_acc = d.yaw_accel_radps2
-            force_n = d.force_n
-            yaw_nm = d.yaw_moment_nm
-            # (Pipeline._allocate: the yaw moment goes into the problem)
-            has_yaw = yaw_nm is not None or yaw_acc != 0.0
-        has_force = force_n is not None
-        # the demand's yaw moment where it gives the force (the record keeps it as it is)
-        force_yaw_raw = (yaw_nm if yaw_nm is not None else 0.0) if has_force else 0.0
-        force = float(force_n) if force_n is not None else 0.0
-        force_yaw = float(force_yaw_raw)
+        (accel, yaw_acc, has_yaw, force_n, has_force, force, force_yaw,
+         force_yaw_raw) = demand_terms(p._demand)
         g = p.gate
         st = g.settings
         if st is not self._gate_settings:  # (the dt of the gate's step_up_view(period))
