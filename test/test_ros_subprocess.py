@@ -85,11 +85,15 @@ def test_split_nodes_over_dds_produce_commands(ros: RosHarness) -> None:
                 break
             feed(probe, 0.5)
         assert probe.rec.other[topics.TRIP], "power_monitor published no trip"
-        # A monitor that came up late starts its trip mid-transient; a little more steady
-        # driving makes the trip's sign that of the drive (see the closing note of 13 Dec).
-        feed(probe, 0.5)
-        trips = probe.rec.other[topics.TRIP]
-        trip = labelled_vector_from_msg(trips[-1][1])
+        # A monitor that came up late starts its trip mid-transient (and on a loaded machine
+        # its first trips cover only a few cycles): drive until its newest trip spans half
+        # a second of driving, so that its sign and size are the drive's.
+        trip = labelled_vector_from_msg(probe.rec.other[topics.TRIP][-1][1])
+        for _ in range(8):
+            feed(probe, 0.5)
+            trip = labelled_vector_from_msg(probe.rec.other[topics.TRIP][-1][1])
+            if trip["duration_s"] >= 0.5:
+                break
         # Once (13 Dec) the trip integrated net braking energy here, not reproduced since:
         # should it happen again, say who published what.
         engine = [labelled_vector_from_msg(m)["engine_w"]
