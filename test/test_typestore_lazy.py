@@ -4,13 +4,14 @@ the deferred ones (big-endian CDR, ROS 1, the converters)."""
 
 from __future__ import annotations
 
+import types
 from typing import Any
 
 import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from wheel_power_manager.io.typestore_lazy import _Deferred, make_lazy
+from wheel_power_manager.io.typestore_lazy import _FUNCTIONS, _Deferred, make_lazy
 
 PLAIN = get_typestore(Stores.ROS2_JAZZY)
 LAZY = make_lazy(get_typestore(Stores.ROS2_JAZZY))
@@ -73,17 +74,37 @@ def _outcome(convert: Any, raw: bytes, name: str) -> bytes | str:
         return f"{type(exc).__name__}: {exc}"
 
 
-def test_only_the_little_endian_cdr_code_is_generated_up_front() -> None:
+def test_no_code_is_generated_up_front_and_each_function_on_its_first_call() -> None:
     store = make_lazy(get_typestore(Stores.ROS2_JAZZY))
     assert make_lazy(store) is store  # idempotent
-    msgdef = store.get_msgdef("geometry_msgs/msg/AccelStamped")
-    assert not isinstance(msgdef.serialize_cdr_le, _Deferred)
-    assert not isinstance(msgdef.deserialize_cdr_le, _Deferred)
-    assert isinstance(msgdef.serialize_cdr_be, _Deferred)
-    assert isinstance(msgdef.ros1_to_cdr, _Deferred)
-    assert msgdef.size_cdr == PLAIN.get_msgdef("geometry_msgs/msg/AccelStamped").size_cdr
-    assert msgdef.size_ros1 == PLAIN.get_msgdef("geometry_msgs/msg/AccelStamped").size_ros1
-    assert store.get_msgdef("geometry_msgs/msg/AccelStamped") is msgdef  # cached
+    name = "geometry_msgs/msg/AccelStamped"
+    msgdef = store.get_msgdef(name)
+    assert all(isinstance(getattr(msgdef, f), _Deferred) for f in _FUNCTIONS)
+    plain = PLAIN.get_msgdef(name)
+    assert (msgdef.size_cdr, msgdef.size_ros1) == (plain.size_cdr, plain.size_ros1)
+    assert store.get_msgdef(name) is msgdef  # cached
+    vec = store.types["geometry_msgs/msg/Vector3"](x=1.0, y=-2.0, z=0.5)
+    msg = store.types[name](
+        header=store.types["std_msgs/msg/Header"](
+            stamp=store.types["builtin_interfaces/msg/Time"](sec=3, nanosec=4), frame_id="f"),
+        accel=store.types["geometry_msgs/msg/Accel"](linear=vec, angular=vec))
+    raw = bytes(store.serialize_cdr(msg, name))
+    # the functions called are now the generated ones, in this and the nested types (a
+    # static size is added in, not asked from the nested type: Accel's size is not called)
+    for typename in (name, "std_msgs/msg/Header", "geometry_msgs/msg/Accel"):
+        called = store.get_msgdef(typename)
+        assert isinstance(called.getsize_cdr, types.FunctionType) == (
+            typename != "geometry_msgs/msg/Accel")
+        assert isinstance(called.serialize_cdr_le, types.FunctionType)
+        assert isinstance(called.deserialize_cdr_le, _Deferred)
+        assert isinstance(called.getsize_ros1, _Deferred)
+    assert store.get_msgdef(name) is msgdef
+    assert raw == bytes(PLAIN.serialize_cdr(msg, name))
+    back: Any = store.deserialize_cdr(raw, name)
+    assert isinstance(msgdef.deserialize_cdr_le, types.FunctionType)
+    assert back.accel.linear.y == -2.0 and back.header.frame_id == "f"
+    # the deferred size functions compute what rosbags' do
+    assert msgdef.getsize_ros1(0, msg, store) == plain.getsize_ros1(0, msg, PLAIN)
 
 
 def test_another_rosbags_release_keeps_its_own_get_msgdef(monkeypatch: pytest.MonkeyPatch

@@ -132,6 +132,10 @@ def check_number(val: Any, source: str, key: str, *, lo: float | None = None,
     return x
 
 
+#: yaml.safe_load's loader, with libyaml's C parser when PyYAML was built with it
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def load_yaml(path: str | Path) -> tuple[Any, str]:
     """Parse a YAML file; a missing file or bad YAML is a :class:`ConfigError`."""
     p = Path(path)
@@ -141,7 +145,8 @@ def load_yaml(path: str | Path) -> tuple[Any, str]:
     except OSError as exc:
         raise ConfigError(source, "<file>", f"cannot read: {exc.strerror or exc}") from exc
     try:
-        return yaml.safe_load(text), source
+        # libyaml's parser where PyYAML has it (the same documents, ~10x faster: start-up)
+        return yaml.load(text, Loader=_SAFE_LOADER), source
     except yaml.YAMLError as exc:
         raise ConfigError(source, "<yaml>", f"not valid YAML: {exc}") from exc
 

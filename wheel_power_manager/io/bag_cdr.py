@@ -43,6 +43,7 @@ from ..core.vehicle import FloatArray
 #: little-endian plain CDR, what every ROS 2 middleware writes on x86/ARM
 CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
+_F64 = struct.Struct("<d")
 _STAMP = struct.Struct("<iI")
 _HEADER = struct.Struct("<iII")  # stamp sec, nanosec, frame_id length (with its NUL)
 _IMU = struct.Struct("<37d")  # orientation 4, cov 9, angular velocity 3, cov 9, accel 3, cov 9
@@ -287,26 +288,63 @@ def parse_imu(data: bytes) -> tuple[float | None, FloatArray | None, FloatArray 
     return stamp, accel, gyro
 
 
-def parse_odometry_speed(data: bytes) -> tuple[float | None, float] | None:
-    """nav_msgs/Odometry → (stamp, twist.twist.linear.x) as
-    ``msg_adapters.ros_inputs.odometry_ground_speed_mps``."""
+def _odometry(data: bytes) -> tuple[tuple[float | None, float] | None, int]:
+    """(:func:`parse_odometry_speed`'s result, the offset of the speed: 0 when rejected)."""
     if not data.startswith(CDR_LE[:2]):
-        return None
+        return None, 0
     try:
         stamp, pos = _header(data)
         pos = _align4(pos)
         (n,) = _U32.unpack_from(data, pos)  # child_frame_id
         end = pos + 4 + n
         if n == 0 or data[end - 1] != 0:
-            return None
+            return None, 0
         data[pos + 4:end - 1].decode()
         pos = _align8(end)
-        (v,) = struct.unpack_from("<d", data, pos + 8 * _LINEAR_X_IN_ODOM)
+        at = pos + 8 * _LINEAR_X_IN_ODOM
+        (v,) = _F64.unpack_from(data, at)
     except _GARBAGE:
-        return None
+        return None, 0
     if not _size_ok(data, pos + 8 * _ODOM_DOUBLES) or not abs(v) <= MAX_GROUND_SPEED_MPS:
-        return None
-    return stamp, v
+        return None, 0
+    return (stamp, v), at
+
+
+def parse_odometry_speed(data: bytes) -> tuple[float | None, float] | None:
+    """nav_msgs/Odometry → (stamp, twist.twist.linear.x) as
+    ``msg_adapters.ros_inputs.odometry_ground_speed_mps``."""
+    return _odometry(data)[0]
+
+
+class OdometryParser:
+    """:func:`parse_odometry_speed` with the layout of the last message it accepted: a
+    message of the same length and the same bytes from the frame_id's length to the end of
+    the child_frame_id (so the same frame ids, checks and offsets) only needs its stamp and
+    speed read and checked."""
+
+    def __init__(self) -> None:
+        #: (the bytes from offset 12 to the end of the child_frame_id, message length,
+        #: offset of the speed) of the last accepted message
+        self._known: tuple[bytes, int, int] | None = None
+
+    def parse(self, data: bytes) -> tuple[float | None, float] | None:
+        known = self._known
+        if (known is not None and len(data) == known[1] and data.startswith(known[0], 12)
+                and data.startswith(CDR_LE[:2])):
+            sec, nsec = _STAMP.unpack_from(data, 4)
+            (v,) = _F64.unpack_from(data, known[2])
+            # _header's stamp check and the speed's bound (a NaN fails it)
+            if nsec >= 1_000_000_000 or not abs(v) <= MAX_GROUND_SPEED_MPS:
+                return None
+            return (None if sec == 0 and nsec == 0 else sec + nsec * 1e-9), v
+        got, at = _odometry(data)
+        if got is not None:
+            # the head: the frame_id's length to the end of the child_frame_id
+            (flen,) = _U32.unpack_from(data, 12)
+            pos = _align4(16 + flen)
+            (n,) = _U32.unpack_from(data, pos)
+            self._known = (data[12:pos + 4 + n], len(data), at)
+        return got
 
 
 _ACCEL = struct.Struct("<6d")

@@ -109,9 +109,10 @@ def _known_prefix(parser: JointStateParser, datas: Sequence[bytes],
     sel = list(parser.selection)
     speeds = velocity[:accepted, sel]  # new arrays, in wheel order
     torques = effort[:accepted, sel]
-    return [(None if s == 0 and ns == 0 else s + ns * 1e-9, speeds[k], torques[k])
-            for k, (s, ns) in enumerate(zip(sec[:accepted].tolist(),
-                                            nsec[:accepted].tolist(), strict=True))]
+    # (iterating the arrays gives their rows, as speeds[k] does, without the index)
+    return [(None if s == 0 and ns == 0 else s + ns * 1e-9, v, t)
+            for s, ns, v, t in zip(sec[:accepted].tolist(), nsec[:accepted].tolist(),
+                                   speeds, torques, strict=True)]
 
 
 ImuParsed = tuple[float | None, FloatArray | None, FloatArray | None] | None
@@ -167,12 +168,14 @@ def _imu_run(datas: Sequence[bytes], start: int) -> list[ImuParsed]:
           & (~has_gyro | (np.abs(gyro) <= MAX_GYRO_RADPS).all(axis=1)))
     accels, gyros = np.array(accel), np.array(gyro)
     results: list[ImuParsed] = []
-    for k, (s, ns, good, a, g) in enumerate(zip(
+    append = results.append
+    # (iterating the arrays gives their rows, as accels[k] does, without the index)
+    for k, (s, ns, good, a, g, acc, gyr) in enumerate(zip(
             sec.tolist(), nsec.tolist(), ok.tolist(), has_accel.tolist(), has_gyro.tolist(),
-            strict=True)):
+            accels, gyros, strict=True)):
         if not good:
-            results.append(parse_imu(datas[start + k]))  # its own verdict
+            append(parse_imu(datas[start + k]))  # its own verdict
             continue
-        results.append((None if s == 0 and ns == 0 else s + ns * 1e-9,
-                        accels[k] if a else None, gyros[k] if g else None))
+        append((None if s == 0 and ns == 0 else s + ns * 1e-9, acc if a else None,
+                gyr if g else None))
     return results

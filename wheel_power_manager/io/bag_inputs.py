@@ -39,7 +39,7 @@ from ..replay.events import (
     WheelSample,
 )
 from ..ros import topics
-from .bag_cdr import JointStateParser, parse_accel_demand, parse_imu, parse_odometry_speed
+from .bag_cdr import JointStateParser, OdometryParser, parse_accel_demand, parse_imu
 from .bag_cdr_batch import parse_imus, parse_joint_states
 from .bag_reader import BagMessage, BagTopic, normalize_topic
 
@@ -82,6 +82,7 @@ class InputRouter:
         self.joints = JointStateDecoder(vehicle.joint_names,
                                         ignore_unknown_joints=ignore_unknown_joints)
         self._fast_joints = JointStateParser(vehicle.joint_names)
+        self._fast_odometry = OdometryParser()
         self.stamps = MonotonicStamps()
         self._last_stamp: dict[str, float] = {}
         self.dropped: dict[tuple[str, str], _Tally] = {}
@@ -154,29 +155,31 @@ class InputRouter:
         """The fast parsers' sample of each message (None: unused topic, or not one the fast
         parsers take), for :meth:`decode`; changes nothing that decoding depends on."""
         by_topic, fast = self._by_topic, self._fast
-        out: list[InputEvent | None] = []
-        append = out.append
+        out: list[InputEvent | None] = [None] * len(msgs)
         wheels: list[int] = []
         imus: list[int] = []
         for i, m in enumerate(msgs):
             role = by_topic.get(m.topic)
+            if role is None:
+                continue
             if role == "wheel_states":
                 wheels.append(i)  # parsed together below
-                append(None)
             elif role == "imu":
                 imus.append(i)
-                append(None)
             else:
-                append(None if role is None else fast(role, m.data, m.t_ns * 1e-9))
+                out[i] = fast(role, m.data, m.t_ns * 1e-9)
+        # tuple.__new__: the samples without their NamedTuple's Python-level __new__ (the
+        # same tuples, a frame less per message)
+        new = tuple.__new__
         if wheels:
             parsed = parse_joint_states(self._fast_joints, [msgs[i].data for i in wheels])
             for i, w in zip(wheels, parsed, strict=True):
                 if w is not None:
-                    out[i] = WheelSample(msgs[i].t_ns * 1e-9, w[1], w[2], w[0])
+                    out[i] = new(WheelSample, (msgs[i].t_ns * 1e-9, w[1], w[2], w[0]))
         if imus:
             for i, u in zip(imus, parse_imus([msgs[i].data for i in imus]), strict=True):
                 if u is not None:
-                    out[i] = ImuSample(msgs[i].t_ns * 1e-9, u[1], u[2], u[0])
+                    out[i] = new(ImuSample, (msgs[i].t_ns * 1e-9, u[1], u[2], u[0]))
         return out
 
     def decode(self, msg: BagMessage) -> list[InputEvent]:
@@ -186,12 +189,22 @@ class InputRouter:
     def decode_parsed(self, msg: BagMessage, fast: InputEvent | None) -> list[InputEvent]:
         """:meth:`decode` of a message whose :meth:`parse_ahead` result is ``fast``."""
         self.last_undecodable = False
+        if fast is not None:
+            # a fast parser's sample (so a used topic): _in_order inlined (nearly every
+            # message comes this way)
+            topic, stamp = msg.topic, fast.stamp_s
+            try:
+                self.stamps.check(topic, stamp)
+            except InputError as exc:
+                self._out_of_order(topic, stamp, msg.t_ns * 1e-9, exc)
+                return []
+            if stamp is not None:
+                self._last_stamp[topic] = stamp
+            return [fast]
         role = self._by_topic.get(msg.topic)
         if role is None:
             return []
         t_s = msg.t_ns * 1e-9
-        if fast is not None:
-            return [fast] if self._in_order(msg.topic, fast.stamp_s, t_s) else []
         try:
             m = self.deserialize(msg)
         except Exception as exc:  # garbage CDR raises anything from struct to Unicode errors
@@ -221,8 +234,8 @@ class InputRouter:
             i = parse_imu(data)
             return None if i is None else ImuSample(t_s, i[1], i[2], i[0])
         if role == "odom":
-            o = parse_odometry_speed(data)
-            return None if o is None else GroundSpeedSample(t_s, o[1], o[0])
+            o = self._fast_odometry.parse(data)
+            return None if o is None else tuple.__new__(GroundSpeedSample, (t_s, o[1], o[0]))
         if role == "accel_demand":
             a = parse_accel_demand(data)
             return None if a is None else DemandSample(
@@ -233,12 +246,16 @@ class InputRouter:
         try:
             self.stamps.check(source, stamp)
         except InputError as exc:
-            kind = "duplicate_stamp" if stamp == self._last_stamp.get(source) else "backwards"
-            self.drop(source.split("#")[0], kind, t_s, str(exc))
+            self._out_of_order(source, stamp, t_s, exc)
             return False
         if stamp is not None:
             self._last_stamp[source] = stamp
         return True
+
+    def _out_of_order(self, source: str, stamp: float | None, t_s: float,
+                      exc: InputError) -> None:
+        kind = "duplicate_stamp" if stamp == self._last_stamp.get(source) else "backwards"
+        self.drop(source.split("#")[0], kind, t_s, str(exc))
 
     def _decode_role(self, role: str, m: Any, t_s: float, stamp: float | None) -> InputEvent:
         if role == "wheel_states":

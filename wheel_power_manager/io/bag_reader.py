@@ -16,8 +16,10 @@ Times are nanoseconds of the bag's receive clock (``t_ns``).
 
 Speed: an indexed MCAP file's messages come through :mod:`.mcap_chunks` (rosbags' messages
 and order, a chunk at a time, ~1 µs per message instead of ~4), :meth:`BagReader.batches`
-hands them out in lists, and the typestore generates only the message code it uses
-(:mod:`.typestore_lazy`, start-up).  One bag's opening and reading is :mod:`.bag_source`.
+hands them out in lists (made in one pass over the chunk walk's items); at start-up
+``metadata.yaml`` is read through libyaml (:mod:`.bag_metadata`, ~0.4 ms instead of ~10)
+and the typestore generates only the message code it calls (:mod:`.typestore_lazy`).  One
+bag's opening and reading is :mod:`.bag_source`.
 """
 
 from __future__ import annotations
@@ -233,18 +235,27 @@ class BagReader:
 
     def _plain(self, src: BagSource, conns: list[Connection], start_ns: int | None,
                stop_ns: int | None) -> Iterator[list[BagMessage]]:
-        # the replay name of each connection, worked out once
-        names: dict[int, str] = {}
+        # the replay name and type of each connection, worked out once
+        names: dict[int, tuple[str, str]] = {}
         for c in conns:
             name = normalize_topic(c.topic)
-            names[id(c)] = self.remap.get(name, name)
+            names[id(c)] = (self.remap.get(name, name), c.msgtype)
         index = src.index
         get = names.get
-        for batch in src.batches(conns, start_ns, stop_ns):
-            # (a topic name is never empty: ``or`` only falls back for a connection not seen)
-            yield [BagMessage(t_ns, get(id(conn)) or self._replay_name(conn), conn.msgtype,
-                              data, index)
-                   for t_ns, conn, data in batch]
+        # tuple.__new__: a NamedTuple's own __new__ is a Python function (a frame more per
+        # message); the same tuple
+        new = tuple.__new__
+        for batch in src.item_batches(conns, start_ns, stop_ns):
+            out: list[BagMessage] = []
+            append = out.append
+            for conn, t_ns, data in batch:
+                # (a connection not seen: its name worked out here)
+                name, msgtype = get(id(conn)) or self._name_type(conn)
+                append(new(BagMessage, (t_ns, name, msgtype, data, index)))
+            yield out
+
+    def _name_type(self, conn: Connection) -> tuple[str, str]:
+        return self._replay_name(conn), conn.msgtype
 
     def _replay_name(self, conn: Connection) -> str:
         name = normalize_topic(conn.topic)

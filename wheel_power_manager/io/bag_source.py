@@ -13,6 +13,7 @@ from rosbags.interfaces import Connection, MessageDefinitionFormat
 from rosbags.rosbag2 import Reader
 
 from ..errors import BagError
+from .bag_metadata import fast_metadata
 from .mcap_chunks import fast_batches
 from .mcap_salvage import SalvageError, SalvageReport, iter_salvaged
 
@@ -80,7 +81,8 @@ class BagSource:
 
     def _open_rosbags(self, target: Path) -> None:
         reader = Reader(target)
-        reader.open()
+        with fast_metadata():  # metadata.yaml through libyaml (start-up)
+            reader.open()
         self.reader = reader
         self.connections = list(reader.connections)
         self.start_ns = reader.start_time if reader.message_count else 0
@@ -149,18 +151,25 @@ class BagSource:
                 stop_ns: int | None) -> Iterator[list[tuple[int, Connection, bytes]]]:
         """:meth:`messages` in lists (an MCAP chunk's messages at a time where
         :mod:`.mcap_chunks` reads the file, else one by one)."""
+        for items in self.item_batches(conns, start_ns, stop_ns):
+            yield [(t_ns, conn, data) for conn, t_ns, data in items]
+
+    def item_batches(self, conns: Collection[Connection], start_ns: int | None,
+                     stop_ns: int | None) -> Iterator[list[tuple[Connection, int, bytes]]]:
+        """:meth:`batches` with each message as (connection, time, bytes), the order the
+        readers give them in (one pass less per message for :class:`.BagReader`)."""
         if not conns:
             return
         lo = start_ns if start_ns is not None else -(2**63)
         hi = stop_ns if stop_ns is not None else 2**63
         if self.reader is None:
             for item in self._salvaged(conns, lo, hi, resume_after=None):
-                yield [item]
+                yield [(item[1], item[0], item[2])]
             return
         last_ns: int | None = None
         count = 0
         #: messages read through rosbags, not handed out yet
-        pending: list[tuple[int, Connection, bytes]] = []
+        pending: list[tuple[Connection, int, bytes]] = []
         try:
             # rosbags' own loop unless the chunk walk reads this bag (same messages, order;
             # an error comes between two of its batches, where rosbags raises it)
@@ -169,12 +178,12 @@ class BagSource:
                 for items in fast:
                     last_ns = items[-1][1]
                     count += len(items)
-                    yield [(t_ns, conn, data) for conn, t_ns, data in items]
+                    yield items
             else:
                 for conn, t_ns, data in self.reader.messages(conns, start_ns, stop_ns):
                     last_ns = t_ns
                     count += 1
-                    pending.append((t_ns, conn, bytes(data)))
+                    pending.append((conn, t_ns, bytes(data)))
                     if len(pending) >= ROSBAGS_BATCH:
                         batch, pending = pending, []
                         yield batch
@@ -192,7 +201,7 @@ class BagSource:
                            f"rest of the file")
                 self.salvage_file = mcap
                 for item in self._salvaged(conns, lo, hi, resume_after=last_ns):
-                    yield [item]
+                    yield [(item[1], item[0], item[2])]
             else:
                 self.issue("read_error", f"read error {where}: {describe(exc)}; the rest "
                            f"of this bag is skipped")

@@ -35,9 +35,10 @@ from rosbags.rosbag2.reader import DirectoryReader
 
 from . import rosbags_internals
 
-#: opcode + record length, then (for a Message record) channel, sequence, log, publish time
+#: opcode + record length
 _RECORD = struct.Struct("<BQ")
-_MESSAGE = struct.Struct("<BQHIQQ")
+#: a Message record's opcode, length, channel and log time (its sequence skipped)
+_MESSAGE_HEAD = struct.Struct("<BQH4xQ")
 _MESSAGE_OP = 0x05
 
 Item = tuple[Connection, int, bytes]
@@ -53,7 +54,7 @@ def fast_batches(reader: Reader, conns: Collection[Connection], start: int | Non
     if not conns or not reader.is_open or not rosbags_internals.USABLE:
         return None
     if type(storage) is _mcap.McapReader:
-        return _storage_messages(storage, list(conns), start, stop)
+        return _storage_messages(storage, {c.id: c for c in conns}, list(conns), start, stop)
     if type(storage) is not DirectoryReader:
         return None
     if storage.metadata.compression_mode == "message" or not all(
@@ -79,20 +80,21 @@ def _directory_messages(directory: DirectoryReader, conns: Collection[Connection
         storage_conns = [x for x in storage.connections if x.id in connmap]
         if not storage_conns:
             continue
-        for batch in _storage_messages(storage, storage_conns, start, stop):
-            yield [(connmap[c.id], t_ns, data) for c, t_ns, data in batch]
+        # (the walk hands out the caller's connections: no second pass over the messages)
+        yield from _storage_messages(storage, connmap, storage_conns, start, stop)
 
 
-def _storage_messages(storage: Any, conns: list[Connection], start: int | None,
+def _storage_messages(storage: Any, channel_map: dict[int, Connection],
+                      storage_conns: list[Connection], start: int | None,
                       stop: int | None) -> Iterator[list[Item]]:
-    """``McapReader.messages`` of one file."""
+    """``McapReader.messages`` of one file (``storage_conns``), each message with
+    ``channel_map[its channel id]`` for its connection."""
     if not storage.chunks:
         # unchunked: rosbags' scan, one message at a time (an error may come after any)
-        for item in storage.messages(conns, start, stop):
-            yield [item]
+        for conn, t_ns, data in storage.messages(storage_conns, start, stop):
+            yield [(channel_map[conn.id], t_ns, data)]
         return
     assert storage.bio
-    channel_map = {c.id: c for c in conns}
     # rosbags' chunk selection, in file order
     chosen = [x for x in storage.chunks
               if (start is None or start < x.message_end_time + 1)
@@ -160,21 +162,25 @@ def _walk(raw: bytes, channel_map: dict[int, Connection], lo: int,
     out: list[Item] = []
     append = out.append
     unpack_record = _RECORD.unpack_from
-    unpack_message = _MESSAGE.unpack_from
+    unpack_message = _MESSAGE_HEAD.unpack_from
     get = channel_map.get
     try:
         while pos < end:
-            op, size = unpack_record(raw, pos)
-            nxt = pos + 9 + size
-            if nxt > end:
-                return None
-            if op == _MESSAGE_OP:
-                if size < 22:
+            if raw[pos] == _MESSAGE_OP:
+                # one unpack for the record's length, channel and log time (a record too
+                # short for it is irregular either way: size < 22, or beyond the end)
+                _, size, cid, t_ns = unpack_message(raw, pos)
+                nxt = pos + 9 + size
+                if nxt > end or size < 22:
                     return None
-                _, _, cid, _, t_ns, _ = unpack_message(raw, pos)
                 conn = get(cid)
                 if conn is not None and lo <= t_ns < hi:
                     append((conn, t_ns, raw[pos + 31:nxt]))
+            else:
+                _, size = unpack_record(raw, pos)
+                nxt = pos + 9 + size
+                if nxt > end:
+                    return None
             pos = nxt
     except struct.error:
         return None
