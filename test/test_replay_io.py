@@ -202,6 +202,8 @@ def test_recorded_outputs_equal_the_reference_path(tmp_path: Path,
     whole = dataclasses.replace(BASE, start_s=0.0, duration_s=None)
     fast = run_replay(dataclasses.replace(whole, out_dir=str(tmp_path / "fast")))
     assert recorders[-1].fast
+    staged = recorders[-1]._staged  # (the outputs framed by compiled code, all of them)
+    assert staged is not None and staged.active
     from wheel_power_manager.io import bag_replay
 
     monkeypatch.setattr(bag_replay, "OutputRecorder", _ReferenceRecorder)

@@ -32,7 +32,6 @@ from msg_adapters.ros_outputs import (
     velocity_msg,
 )
 
-from ..core.types import AllocationResult
 from ..core.vehicle import FloatArray, VehicleParams
 from ..diagnostics import Diagnostic
 from ..errors import BagError, InputError, WpmError
@@ -40,11 +39,12 @@ from ..pipeline import CycleOutput
 from ..replay.engine import CycleRecord
 from ..ros import topics
 from ..ros.trip import TRIP_FIELDS, TripMonitor
+from .bag_staged import StagedOutputs
+from .bag_status import AllocationStatusCdr
 from .bag_templates import (
     EFFICIENCY,
     MOBILITY,
     TRIP,
-    DiagnosticStatusEncoder,
     DoublesTemplate,
     efficiency_values,
     encode_diagnostic_array,
@@ -88,12 +88,6 @@ _EFFICIENCY_T = absolute(topics.EFFICIENCY)
 _MOBILITY_T = absolute(topics.MOBILITY)
 _TRIP_T = absolute(topics.TRIP)
 _DIAGNOSTICS = absolute(topics.DIAGNOSTICS)
-#: the numbers of the allocation status, as AllocationEncoder.status_msg formats them
-_STATUS_NUMBERS = "\x00".join(("%.1f", "%.1f", "%.1f", "%.1f", "%s", "%.1f", "%.1f", "%.4f",
-                                "%.4f"))
-#: the allocation status's values in the encoder's order, joined by NULs
-_STATUS_VALUES = "\x00".join(("%s", "%s", "%.1f", "%.1f", "%.1f", "%.1f", "%s", "%s", "%s",
-                               "%.1f", "%.1f", "%.4f", "%.4f"))
 #: OUTPUT_TOPICS indices of a cycle's commands, and of the commands and status topics
 _COMMAND_INDICES = (0, 1)
 _STATUS_INDICES = tuple(range(9))
@@ -138,6 +132,8 @@ class OutputRecorder:
         self.frame_id = frame_id
         self.node_name = node_name
         self.deterministic = deterministic
+        #: False: the per-cycle outputs are never framed by compiled code (tests compare)
+        self.staging = True
         self.commands = TorqueCommandEncoder(vehicle.wheel_names, vehicle.joint_names)
         self.estimates = EstimateCodec(vehicle.wheel_names)
         self.allocation = AllocationEncoder(vehicle.wheel_names)
@@ -161,17 +157,17 @@ class OutputRecorder:
         self._templates: dict[str, DoublesTemplate] = {}
         #: True: the templates reproduce the reference path (from the second cycle on)
         self.fast = False
-        self._status_cdr = DiagnosticStatusEncoder("wheel_power: allocation", "", (
-            "strategy", "status", "total_force_n", "unallocated_force_n", "yaw_moment_nm",
-            "unallocated_yaw_moment_nm", "saturated_wheels", "solve_time_us", "iterations",
-            "slip_loss_w", "driveline_loss_w", "p_x", "p_mu"))
-        #: allocation status string → DiagnosticStatus level, as the encoder gives it
-        self._alloc_level: dict[str, int] = {}
+        #: the allocation status's CDR (a status's level comes from the reference path)
+        self._alloc = AllocationStatusCdr(
+            vehicle.wheel_names, strategy, deterministic,
+            lambda r: self._reference(self.allocation.status_msg(r, self.strategy))[4])
         #: the fixed parts of the templates, in the order _record_fast uses them
         self._heads: tuple[bytes, ...] = ()
         self._est_size = self._wheels_size = 0
         #: /diagnostics serialized by hand (None: not yet checked against the reference)
         self._diag_fast: bool | None = None
+        #: the per-cycle outputs framed by compiled code (MCAP bags, once ``fast``)
+        self._staged: StagedOutputs | None = None
 
     def _reference(self, msg: Any) -> bytes:
         """The reference path: rclpy message → rosbags message → CDR."""
@@ -190,7 +186,16 @@ class OutputRecorder:
         # (the rates' and the levels' usual answers without a call)
         status = self._status
         status_due = not t_s < status.next_s and status.due(t_s)
-        if self.fast:
+        staged = self._staged
+        if staged is not None and staged.active:
+            if status_due:
+                parts = self._alloc.parts(out.allocation)
+                if parts is None or not staged.status(out, t_ns, parts, self.trip.values(),
+                                                      lambda: self._fast_bytes(out, True)):
+                    self._record_fast(out, t_ns, True)
+            elif not staged.commands(out, t_ns, lambda: self._fast_bytes(out, False)):
+                self._record_fast(out, t_ns, False)
+        elif self.fast:
             self._record_fast(out, t_ns, status_due)
         else:
             self._record_reference(out, t_ns, status_due)
@@ -209,8 +214,15 @@ class OutputRecorder:
         return f8_bytes(torque)
 
     def _record_fast(self, out: CycleOutput, t_ns: int, status_due: bool) -> None:
-        # the templates' fixed parts around this cycle's stamp and values (checked against
-        # the reference path on the first cycle)
+        if status_due:
+            self._put_status(t_ns, self._fast_bytes(out, True))
+        else:
+            self._put_commands(t_ns, self._fast_bytes(out, False))
+
+    def _fast_bytes(self, out: CycleOutput, status_due: bool) -> tuple[bytes, ...]:
+        """The cycle's commands, and with ``status_due`` its status topics, as CDR: the
+        templates' fixed parts around this cycle's stamp and values (checked against the
+        reference path on the first cycle)."""
         h = self._heads
         torque = self._torque_bytes(out.command.torque_nm)
         cmd = h[0] + torque
@@ -218,8 +230,7 @@ class OutputRecorder:
         stamp = stamp_bytes(t_s)
         wcmd = b"".join((h[1], stamp, h[2], torque))
         if not status_due:
-            self._put_commands(t_ns, (cmd, wcmd))
-            return
+            return (cmd, wcmd)
         e, a = out.estimate, out.allocation
         est = estimate_bytes(e)
         wheels = wheels_bytes(a)
@@ -227,43 +238,13 @@ class OutputRecorder:
             raise BagError("estimate or allocation of another size than the first cycle's")
         # the estimate is usually the cycle's own time: the same stamp
         e_stamp = stamp if e.t_s == t_s else stamp_bytes(e.t_s)
-        self._put_status(t_ns, (
+        return (
             cmd, wcmd, h[3] + est,
             b"".join((h[4], e_stamp, h[5], velocity_bytes(e))),
-            self._status_bytes(a), h[6] + wheels,
+            self._alloc.encode(a), h[6] + wheels,
             h[7] + EFFICIENCY.pack(*efficiency_values(out.balance, out.consumption_per_km)),
             h[8] + MOBILITY.pack(*mobility_values(out.mobility)),
-            h[9] + TRIP.pack(*self.trip.values())))
-
-    def _status_bytes(self, r: AllocationResult) -> bytes:
-        """``AllocationEncoder.status_msg`` (solve time zeroed when deterministic); the
-        level of a status not seen before comes from the encoder."""
-        status = str(r.status)
-        level = self._alloc_level.get(status)
-        if level is None:
-            level = self._alloc_level[status] = self._reference(
-                self.allocation.status_msg(r, self.strategy))[4]
-        flags = r.saturated.tolist()
-        sat_s = (",".join(n for n, f in zip(self.vehicle.wheel_names, flags, strict=True)
-                          if f)
-                 if True in flags else "")
-        solve = "0.0" if self.deterministic else f"{r.solve_time_us:.1f}"
-        message = status + (f": {r.message}" if r.message else "")
-        # one %-format for all the values, joined (the encoder's f-strings, same digits)
-        out = self._status_cdr.encode_joined(level, message, _STATUS_VALUES % (
-            self.strategy, status, r.total_force_n, r.unallocated_force_n, r.yaw_moment_nm,
-            r.unallocated_yaw_moment_nm, sat_s, solve, r.iterations, r.slip_loss_w,
-            r.driveline_loss_w, r.p_x, r.p_mu))
-        if out is not None:
-            return out
-        # a value holding a NUL (the strategy's name): value by value
-        total, unalloc, yaw, unalloc_yaw, its, slip_loss, drl_loss, p_x, p_mu = (
-            _STATUS_NUMBERS % (r.total_force_n, r.unallocated_force_n, r.yaw_moment_nm,
-                               r.unallocated_yaw_moment_nm, r.iterations, r.slip_loss_w,
-                               r.driveline_loss_w, r.p_x, r.p_mu)).split("\x00")
-        values = (self.strategy, status, total, unalloc, yaw, unalloc_yaw, sat_s, solve, its,
-                  slip_loss, drl_loss, p_x, p_mu)
-        return self._status_cdr.encode(level, message, values)
+            h[9] + TRIP.pack(*self.trip.values()))
 
     # -- the reference path (first cycle, and the fallback) -------------------------------------
     def _record_reference(self, out: CycleOutput, t_ns: int, status_due: bool) -> None:
@@ -326,7 +307,14 @@ class OutputRecorder:
         if (EFFICIENCY.size, MOBILITY.size) != (len(values[_EFFICIENCY_T][0]),
                                                   len(values[_MOBILITY_T][0])):
             return False
-        return self._status_bytes(a) == ref[_ALLOC_STATUS]
+        if self._alloc.encode(a) != ref[_ALLOC_STATUS]:
+            return False
+        if self.staging and "\x00" not in self.strategy:
+            self._staged = StagedOutputs.for_writer(
+                self.writer, [t for t, _ in OUTPUT_TOPICS],
+                (*self._heads, *self._alloc.key_blocks, self.strategy.encode()), self._n,
+                len(TRIP_FIELDS))
+        return True
 
     # -- /diagnostics --------------------------------------------------------------------------
     def _levels_changed(self, out: CycleOutput) -> bool:

@@ -29,7 +29,6 @@ from ..replay.report import (
     write_summary_csv,
 )
 from .bag_inputs import InputRouter
-from .bag_metadata import fast_metadata_dump
 from .bag_outputs import OutputRecorder
 from .bag_reader import BagMessage, BagReader
 from .bag_writer import BagWriter, ChannelWriter
@@ -148,8 +147,7 @@ def run_replay(opts: ReplayOptions,
         finally:
             log.close()
             if writer is not None:
-                with fast_metadata_dump():  # metadata.yaml written fast (shut-down)
-                    writer.close()
+                writer.close()
 
 
 #: messages read and parsed together (a bounded read-ahead: numpy parses a few hundred
@@ -165,19 +163,17 @@ def _replay(opts: ReplayOptions, reader: BagReader, router: InputRouter,
     #: recorded topic → its writer in the output bag (inputs are copied byte for byte)
     copy: dict[str, ChannelWriter] = {}
     if writer is not None:
-        # (each topic's QoS profiles written fast: start-up)
-        with fast_metadata_dump():
-            writer.open()
-            if opts.record_inputs:
-                for t in reader.topics.values():
-                    if t.decodable:
-                        writer.add_topic(t.name, t.msgtype, msgdef=t.msgdef or None,
-                                         rihs01=t.rihs01 or None)
-                        copy[t.name] = writer.channel(t.name)
-            if opts.record_outputs:
-                recorder = OutputRecorder(writer, vehicle, opts.strategy,
-                                          status_rate_hz=opts.status_rate_hz,
-                                          diagnostics_rate_hz=opts.diagnostics_rate_hz)
+        writer.open()
+        if opts.record_inputs:
+            for t in reader.topics.values():
+                if t.decodable:
+                    writer.add_topic(t.name, t.msgtype, msgdef=t.msgdef or None,
+                                     rihs01=t.rihs01 or None)
+                    copy[t.name] = writer.channel(t.name)
+        if opts.record_outputs:
+            recorder = OutputRecorder(writer, vehicle, opts.strategy,
+                                      status_rate_hz=opts.status_rate_hz,
+                                      diagnostics_rate_hz=opts.diagnostics_rate_hz)
 
     def on_cycle(rec: CycleRecord) -> None:
         log(rec)

@@ -124,6 +124,17 @@ class DiagnosticStatusEncoder:
         out = b"".join(parts)
         return out[:len(out) - pad] if pad else out
 
+    @property
+    def key_blocks(self) -> tuple[bytes, ...]:
+        """Each key as the CDR string block the KeyValue sequence holds (padding included)."""
+        return tuple(self._keys)
+
+    def prefix(self, level: int, message: str) -> bytes:
+        """The message up to its KeyValue sequence (level, name, message, hardware id and
+        the sequence's length), as :meth:`encode_joined` writes it."""
+        return b"".join((CDR_LE, _LEVELS[level], self._name, self._block(message)[0],
+                         self._hardware_id))
+
     def encode_joined(self, level: int, message: str, joined: str) -> bytes | None:
         """:meth:`encode` of the values joined by NULs; None when ``joined`` does not split
         into one value per key (a value holding a NUL: use :meth:`encode`)."""

@@ -4,10 +4,13 @@ Messages are serialized with the rosbags typestore (ROS 2 Jazzy standard types, 
 type registered from an input bag's own definitions, e.g. ``can_msgs/msg/Frame``).  rclpy
 messages are accepted too and serialized with ``rclpy.serialization`` (imported only then).
 
-Writing is the replay's hottest I/O (seven messages per control cycle), so
+Writing is the replay's hottest I/O (~8 messages per control cycle), so
 :meth:`BagWriter.channel` hands out a per-topic writer that skips rosbags' per-message
-checks (a scan of the connection list) and, for MCAP, frames the record itself with one
-``struct`` call — the same bytes rosbags' ``McapWriter.write`` produces (tested).
+checks (a scan of the connection list) and, for MCAP, has compiled code frame and index the
+record in a staging buffer (:mod:`.bag_journal`; :meth:`BagWriter.staged_channels` for
+the replay's outputs, framed from their values) — the same bytes rosbags' ``McapWriter``
+produces (tested).  ``metadata.yaml`` and the QoS profiles are written through
+:func:`.bag_metadata.fast_metadata_dump` (ruamel's output, ~40 ms less per bag).
 
 A recording must survive the replay failing half-way: :meth:`BagWriter.close` always writes
 the index and ``metadata.yaml`` — the context manager closes (never aborts) on an exception —
@@ -24,6 +27,7 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionMode
@@ -31,7 +35,8 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ..errors import BagError
-from .bag_journal import McapQueue
+from .bag_journal import ChunkIndex, McapQueue, StagedPlan
+from .bag_metadata import fast_metadata_dump
 from .typestore_lazy import make_lazy
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -93,6 +98,10 @@ class BagWriter:
         return self._writer is not None
 
     def open(self) -> None:
+        with fast_metadata_dump():  # (the QoS profiles rosbags writes: start-up)
+            self._open()
+
+    def _open(self) -> None:
         writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
         for k, v in self._custom.items():
             writer.set_custom_data(k, v)
@@ -122,10 +131,11 @@ class BagWriter:
                                f"{self._types[topic]}, not {msgtype}")
             return
         try:
-            if msgdef is not None and rihs01:
-                conn = w.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
-            else:
-                conn = w.add_connection(topic, msgtype, typestore=self.typestore)
+            with fast_metadata_dump():  # (its QoS profiles: ~0.5 ms a topic through ruamel)
+                if msgdef is not None and rihs01:
+                    conn = w.add_connection(topic, msgtype, msgdef=msgdef, rihs01=rihs01)
+                else:
+                    conn = w.add_connection(topic, msgtype, typestore=self.typestore)
         except Exception as exc:  # WriterError, unknown type in the store
             raise BagError(f"{self.path}: cannot add topic {topic} ({msgtype}): {exc}") from exc
         self._conns[topic] = conn
@@ -202,17 +212,23 @@ class BagWriter:
 
         return put
 
+    def staged_channels(self, topics: Sequence[str]) -> tuple[McapQueue, StagedPlan] | None:
+        """For compiled code that frames the MCAP records of one message on each of
+        ``topics`` itself (:mod:`.mcap_kernels`): the queue whose staging buffer takes them
+        and the plan to commit them with; None when this bag's messages are not framed here
+        (sqlite3, compression)."""
+        for t in topics:
+            self.channel(t)  # (declared, and the bag open)
+        w = self._require_open()
+        if not self._puts_are_mcap:
+            return None
+        queue = self._mcap_queue(w)
+        return queue, queue.staged([self._conns[t].id for t in topics], topics)
+
     def _mcap_queue(self, w: Writer) -> McapQueue:
         if self._queue is None:
-            self._install_chunk_closer(w.storage)
             self._queue = McapQueue(w, self._counts, str(self.path))
         return self._queue
-
-    @staticmethod
-    def _install_chunk_closer(storage: Any) -> None:
-        if not getattr(storage, "_wpm_fast_close", False):
-            storage.close_chunk = lambda: _close_mcap_chunk(storage)
-            storage._wpm_fast_close = True
 
     @property
     def _puts_are_mcap(self) -> bool:
@@ -261,7 +277,8 @@ class BagWriter:
         self._set_closed()
         self._closed = True
         try:
-            w.close()
+            with fast_metadata_dump():  # (metadata.yaml twice: ~40 ms through ruamel)
+                w.close()
         except Exception as exc:
             raise BagError(f"{self.path}: cannot finish the bag: {exc}") from exc
         if failed is not None:
@@ -278,10 +295,10 @@ class BagWriter:
         return self._writer
 
 
-def _close_mcap_chunk(storage: Any) -> None:
+def close_mcap_chunk(storage: Any, index: ChunkIndex | None) -> None:
     """``McapWriter.close_chunk`` of rosbags 0.11.9, byte for byte, with the message index
-    packed in one call per channel instead of two calls per message (a chunk holds ~5000
-    messages: 10 ms → 1 ms)."""
+    from ``index`` (the chunk's records: channel, time, offset, in order; McapQueue) and any
+    messages rosbags itself put in ``chunk.msgs``, packed per channel in numpy."""
     chunk = storage.chunk
     size = chunk.bio.tell()
     data = storage.compressor(chunk.bio.getvalue())
@@ -294,18 +311,43 @@ def _close_mcap_chunk(storage: Any) -> None:
     out.write(head)
     out.write(data)
     chunk_end = out.tell()
+    cids, ts, offs = _chunk_index(chunk.msgs, index)
     offsets: list[tuple[int, int]] = []
-    for cid, msgs in chunk.msgs.items():
-        offsets.append((cid, out.tell()))
-        flat = [x for pair in msgs for x in pair]  # (time, offset) pairs
-        out.write(struct.pack(f"<BQHI{len(flat)}Q", 0x07, 6 + 8 * len(flat), cid,
-                              8 * len(flat), *flat))
-    index = BytesIO()
-    index.write(struct.pack("<QQQQI", chunk.message_start_time, chunk.message_end_time,
-                            chunk_start, chunk_end - chunk_start, len(offsets) * 10))
+    if len(cids):
+        # by channel, in the order of each channel's first message (rosbags' dict order)
+        ids, first = np.unique(cids, return_index=True)
+        for cid in ids[np.argsort(first)].tolist():
+            sel = cids == cid
+            pairs = np.empty((int(np.count_nonzero(sel)), 2), dtype="<u8")
+            pairs[:, 0] = ts[sel]
+            pairs[:, 1] = offs[sel]
+            offsets.append((cid, out.tell()))
+            out.write(struct.pack("<BQHI", 0x07, 6 + pairs.nbytes, cid, pairs.nbytes))
+            out.write(pairs.tobytes())
+    index_rec = BytesIO()
+    index_rec.write(struct.pack("<QQQQI", chunk.message_start_time, chunk.message_end_time,
+                                chunk_start, chunk_end - chunk_start, len(offsets) * 10))
     for cid, offset in offsets:
-        index.write(struct.pack("<HQ", cid, offset))
-    index.write(struct.pack("<QI", out.tell() - chunk_end, len(comp)) + comp)
-    index.write(struct.pack("<QQ", len(data), size))
-    storage.chunks.append(index)
+        index_rec.write(struct.pack("<HQ", cid, offset))
+    index_rec.write(struct.pack("<QI", out.tell() - chunk_end, len(comp)) + comp)
+    index_rec.write(struct.pack("<QQ", len(data), size))
+    storage.chunks.append(index_rec)
     storage.chunk = type(chunk)(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
+def _chunk_index(msgs: Mapping[int, list[tuple[int, int]]], index: ChunkIndex | None
+                 ) -> ChunkIndex:
+    """``index`` and the (time, offset) lists of ``msgs`` by channel as one index in
+    record order (the offsets' order)."""
+    if not any(msgs.values()):
+        if index is None:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, empty, empty
+        return index
+    rows = [(cid, t, off) for cid, pairs in msgs.items() for t, off in pairs]
+    extra = np.array(rows, dtype=np.int64).reshape(-1, 3).T
+    if index is not None:
+        extra = np.concatenate((np.vstack(index), extra), axis=1)
+    order = np.argsort(extra[2], kind="stable")
+    cids, ts, offs = extra[:, order]
+    return cids, ts, offs

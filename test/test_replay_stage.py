@@ -1,0 +1,177 @@
+"""The output messages framed by compiled code (io/mcap_kernels, io/cdr_kernels,
+io/bag_staged) against the Python path they replace: the number formats against Python's
+``%``, the stamps against ``stamp_bytes``, whole recordings byte for byte, and every decline
+(a bad torque, a NUL in a status, a closed bag, a record that differs from the check)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+from replay_helpers import DB3, MCAP, TYPESTORE
+
+from wheel_power_manager.config import load_vehicle
+from wheel_power_manager.errors import BagError, InputError
+from wheel_power_manager.io import bag_staged
+from wheel_power_manager.io.bag_outputs import OutputRecorder
+from wheel_power_manager.io.bag_replay import ReplayOptions, run_replay
+from wheel_power_manager.io.bag_templates import stamp_bytes
+from wheel_power_manager.io.bag_writer import BagWriter
+from wheel_power_manager.io.cdr_kernels import put_fixed, put_int
+from wheel_power_manager.io.mcap_kernels import put_stamp
+from wheel_power_manager.replay.engine import CycleRecord
+
+VEHICLE = load_vehicle("man_10t_8x8")
+RNG = np.random.default_rng(20261213)
+
+
+def _fixed(x: float, d: int) -> str | None:
+    buf = np.zeros(64, dtype=np.uint8)
+    end = put_fixed(buf, 0, x, d)
+    return None if end < 0 else buf[:end].tobytes().decode()
+
+
+def test_fixed_point_numbers_are_pythons_digits() -> None:
+    values = [0.0, -0.0, 0.05, 0.15, 0.25, 0.35, -0.25, 2.5, 1e-7, -1e-7, 0.00005, 0.00015,
+              123456.78125, -98765.4321, 4.4e14, math.nan, math.inf, -math.inf]
+    values += RNG.normal(0.0, 1e4, 20000).tolist() + RNG.uniform(-1.0, 1.0, 20000).tolist()
+    # exact ties in binary (k / 2^m) are where rounding half to even shows
+    values += (RNG.integers(-10**6, 10**6, 5000) / 2.0 ** RNG.integers(1, 12, 5000)).tolist()
+    for d in (1, 4):
+        for x in values:
+            got = _fixed(x, d)
+            if math.isfinite(x) and abs(x) * 10.0**d >= 2.0**52:  # (declined: out of range)
+                assert got is None, (x, d, got)
+            else:
+                assert got == f"%.{d}f" % x, (x, d, got)
+
+
+def test_fixed_point_declines_out_of_its_exact_range() -> None:
+    assert _fixed(1e15, 1) is None and _fixed(-3e12, 4) is None
+    assert _fixed(4e14, 1) == f"{4e14:.1f}"
+
+
+def test_integers_are_str() -> None:
+    buf = np.zeros(32, dtype=np.uint8)
+    for k in [0, 7, -7, 10, 1234567890123, -(2**62), *RNG.integers(-10**9, 10**9, 500)]:
+        end = put_int(buf, 0, int(k))
+        assert buf[:end].tobytes().decode() == str(int(k))
+
+
+def test_stamps_are_stamp_bytes() -> None:
+    times = [0.0, -0.0, 1.5, -1.25, 1.7e9 + 0.9999999996, 1.7e9 + 0.5e-9, -1e-10, 2.0**31 - 1,
+             math.nan, math.inf, -math.inf]
+    times += (1.7e9 + RNG.uniform(0.0, 3600.0, 5000)).tolist() + RNG.normal(0, 1e3, 500).tolist()
+    buf = np.zeros(16, dtype=np.uint8)
+    for t in times:
+        assert put_stamp(buf, 0, t) == 8
+        assert buf[:8].tobytes() == stamp_bytes(t), t
+    assert put_stamp(buf, 0, 2.0**31) < 0 and put_stamp(buf, 0, -(2.0**31) - 1.0) < 0
+    with pytest.raises(struct.error):
+        stamp_bytes(2.0**31)  # (where the Python path refuses too)
+
+
+# --------------------------------------------------------------------------- recordings
+
+
+@pytest.fixture(scope="module")
+def cycles() -> list[CycleRecord]:
+    """Every cycle of the whole committed drive (start-up, cruise, split-μ: saturated and
+    other statuses), as the replay hands them to its recorder."""
+    seen: list[CycleRecord] = []
+    run_replay(ReplayOptions(bags=(str(DB3), str(MCAP)), plots=False, baselines=()),
+               seen.append)
+    assert len(seen) > 1000
+    return seen
+
+
+def _record(path: Path, cycles: list[CycleRecord], *, staging: bool,
+            repeat: int = 1) -> OutputRecorder:
+    """A recording of ``cycles`` in ``path``/bag (the same name: the same metadata)."""
+    path.mkdir()
+    with BagWriter(path / "bag", typestore=TYPESTORE) as w:
+        rec = OutputRecorder(w, VEHICLE, "optimal")
+        rec.staging = staging
+        for k in range(repeat):
+            for c in cycles:
+                # (later passes shifted in time: one long recording of several chunks)
+                rec.record(c if not k else _shifted(c, 100.0 * k))
+    return rec
+
+
+def _shifted(c: CycleRecord, dt: float) -> CycleRecord:
+    out = dataclasses.replace(c.primary, t_s=c.primary.t_s + dt)
+    return c._replace(t_s=c.t_s + dt, primary=out)
+
+
+def test_staged_recording_is_the_python_paths(tmp_path: Path, cycles: list[CycleRecord]
+                                              ) -> None:
+    staged = _record(tmp_path / "staged", cycles, staging=True, repeat=3)
+    plain = _record(tmp_path / "plain", cycles, staging=False, repeat=3)
+    assert staged._staged is not None and staged._staged.active
+    assert plain._staged is None
+    got = (tmp_path / "staged" / "bag" / "bag.mcap").read_bytes()
+    assert len(got) > 3 * 2**20  # several chunks, closed in the middle of a cycle's puts
+    assert got == (tmp_path / "plain" / "bag" / "bag.mcap").read_bytes()
+    assert ((tmp_path / "staged" / "bag" / "metadata.yaml").read_text()
+            == (tmp_path / "plain" / "bag" / "metadata.yaml").read_text())
+
+
+def test_a_record_that_differs_from_the_check_stops_staging(
+        tmp_path: Path, cycles: list[CycleRecord], monkeypatch: pytest.MonkeyPatch) -> None:
+    made: list[bag_staged.StagedOutputs] = []
+    for_writer = bag_staged.StagedOutputs.for_writer
+
+    def corrupt(*a: object, **k: object) -> bag_staged.StagedOutputs | None:
+        s = for_writer(*a, **k)  # type: ignore[arg-type]
+        assert s is not None
+        s._heads = s._heads.copy()
+        s._heads[-1] ^= 0xFF  # a wrong byte in the strategy's text: in every status
+        made.append(s)
+        return s
+
+    monkeypatch.setattr(bag_staged.StagedOutputs, "for_writer", corrupt)
+    _record(tmp_path / "bad", cycles[:50], staging=True)
+    monkeypatch.undo()
+    _record(tmp_path / "plain", cycles[:50], staging=False)
+    assert made and not made[0].active
+    assert ((tmp_path / "bad" / "bag" / "bag.mcap").read_bytes()
+            == (tmp_path / "plain" / "bag" / "bag.mcap").read_bytes())
+
+
+def test_declined_cycles_go_the_python_way(tmp_path: Path, cycles: list[CycleRecord]) -> None:
+    """A NUL in the status message and an allocation of another type go through the Python
+    path (same bytes); a non-finite torque raises as it does there; so does a closed bag."""
+    odd = []
+    for k, c in enumerate(cycles[:40]):
+        out = c.primary
+        if k % 3 == 1:
+            out = dataclasses.replace(out, allocation=dataclasses.replace(
+                out.allocation, message="a\x00b"))
+        elif k % 3 == 2:
+            out = dataclasses.replace(out, allocation=dataclasses.replace(
+                out.allocation, torque_nm=out.allocation.torque_nm.astype(np.float32)))
+        odd.append(c._replace(primary=out))
+    staged = _record(tmp_path / "staged", odd, staging=True)
+    _record(tmp_path / "plain", odd, staging=False)
+    assert staged._staged is not None and staged._staged.active
+    assert ((tmp_path / "staged" / "bag" / "bag.mcap").read_bytes()
+            == (tmp_path / "plain" / "bag" / "bag.mcap").read_bytes())
+    bad = cycles[10]
+    torque = bad.primary.command.torque_nm.copy()
+    torque[3] = math.nan
+    nan_cycle = bad._replace(primary=dataclasses.replace(
+        bad.primary, command=dataclasses.replace(bad.primary.command, torque_nm=torque)))
+    with BagWriter(tmp_path / "nan" / "bag", typestore=TYPESTORE) as w:
+        rec = OutputRecorder(w, VEHICLE, "optimal")
+        for c in cycles[:10]:
+            rec.record(c)
+        assert rec._staged is not None and rec._staged.active
+        with pytest.raises(InputError, match="non-finite torque"):
+            rec.record(nan_cycle)
+    with pytest.raises(BagError, match="not open"):
+        rec.record(cycles[11])
