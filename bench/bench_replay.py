@@ -36,6 +36,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from wheel_power_manager.compare_step import ComparisonStep  # noqa: E402
 from wheel_power_manager.io.bag_replay import ReplayOptions, run_replay  # noqa: E402
 from wheel_power_manager.pipeline import Pipeline  # noqa: E402
 from wheel_power_manager.replay.engine import CycleRecord  # noqa: E402
@@ -61,34 +62,35 @@ def make_bag(out: Path, name: str, duration_s: float) -> Path:
 
 class StepClock:
     """Process CPU time spent inside the pipeline (``Pipeline.step`` and
-    ``Pipeline.supply_estimate``, every strategy's pipeline): the rest of a replay's CPU
-    time is the replay's own work (decoding, bookkeeping, recording)."""
+    ``Pipeline.supply_estimate``, and ``ComparisonStep.compare``, which does both for a
+    comparison strategy: every strategy's pipeline): the rest of a replay's CPU time is the
+    replay's own work (decoding, bookkeeping, recording)."""
 
     #: the pipeline's methods the replay calls per cycle (pipeline code, not the replay's)
-    METHODS = ("step", "supply_estimate")
+    METHODS = ((Pipeline, "step"), (Pipeline, "supply_estimate"), (ComparisonStep, "compare"))
 
     def __init__(self) -> None:
         self.cpu_s = 0.0
-        self._orig = {name: getattr(Pipeline, name) for name in self.METHODS}
+        self._orig = {(cls, name): getattr(cls, name) for cls, name in self.METHODS}
 
     def _timed(self, orig: Any) -> Any:
-        def timed(pipe: Pipeline, *args: Any) -> Any:
+        def timed(obj: Any, *args: Any) -> Any:
             t = time.process_time()
             try:
-                return orig(pipe, *args)
+                return orig(obj, *args)
             finally:
                 self.cpu_s += time.process_time() - t
 
         return timed
 
     def __enter__(self) -> StepClock:
-        for name, orig in self._orig.items():
-            setattr(Pipeline, name, self._timed(orig))
+        for (cls, name), orig in self._orig.items():
+            setattr(cls, name, self._timed(orig))
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for name, orig in self._orig.items():
-            setattr(Pipeline, name, orig)
+        for (cls, name), orig in self._orig.items():
+            setattr(cls, name, orig)
 
 
 class CycleTimer:

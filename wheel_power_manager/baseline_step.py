@@ -11,7 +11,8 @@ the same records.  Anything it does not handle (an input the kernel's types refu
 inverse dynamics or a staging that declines, a split that is not finite) answers None with
 nothing changed (only the allocator's scratch block written), and the pipeline takes its
 usual path, which decides and raises as it always did.  test_pipeline_baseline compares the
-two record for record.
+two record for record.  (compare_step.py: the replay's comparison strategies, the intake in
+the same call and the records made when read.)
 """
 
 from __future__ import annotations
@@ -20,11 +21,13 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from .allocation.baselines import EqualTorqueAllocator, LoadProportionalAllocator, LockedAllocator
 from .core.dynamics import TractionDemand
 from .core.efficiency import MobilityIndices, PowerBalance
-from .core.types import AllocationResult, AllocationStatus, TorqueCommand
+from .core.types import AllocationResult, AllocationStatus, Estimate, TorqueCommand
+from .core.vehicle import FloatArray
 from .cycle_tail import demand_terms
 from .diagnostics import ALLOCATION_LEVEL, ERROR, OK, STALE, WARN, DeferredDiagnostic, Diagnostic
 from .diagnostics import allocator_diagnostic as _alloc_diag
@@ -46,6 +49,11 @@ _BASELINE_LEVEL = ALLOCATION_LEVEL.get(_BASELINE, ERROR)
 _SATURATED_LEVEL = ALLOCATION_LEVEL.get(_SATURATED, ERROR)
 _GATE_OK = Diagnostic("safety_gate", OK, "torque enabled")
 _ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
+#: a cycle's numbers between BaselineStep._compute and _build (see _compute's return)
+_Raw = tuple[float, Estimate, bool, bool, tuple[bool, float | None, bool, float, float], float,
+             tuple[float, ...], float, bool, tuple[FloatArray, FloatArray, FloatArray,
+                                                  npt.NDArray[np.bool_]], FloatArray,
+             tuple[str, ...], bool]
 # core.types.new_record written out (see cycle_tail.py)
 _new = object.__new__
 _set = object.__setattr__
@@ -94,6 +102,18 @@ class BaselineStep:
     def run(self, p: Pipeline, t_s: float, diags: list[Diagnostic | DeferredDiagnostic]
             ) -> CycleOutput | None:
         """The output of ``p._cycle(t_s, diags, None)``, or None with nothing changed."""
+        raw = self._compute(p, t_s)
+        if raw is None:
+            return None
+        est_diag = None
+        if p._new_estimate:  # (in Pipeline._cycle's order: after the allocation)
+            p._new_estimate = False
+            est_diag = _estimator_diagnostic(raw[1])
+        return self._build(p._saturated_text, raw, diags, est_diag)
+
+    def _compute(self, p: Pipeline, t_s: float) -> _Raw | None:
+        """The cycle's numbers (the kernel's and the arrays it filled), the gate's state
+        advanced; None with nothing changed where the kernel declines."""
         estimate = p._estimate
         if estimate is None:
             estimate = p._prior
@@ -125,21 +145,41 @@ class BaselineStep:
                 self._step_dt, st.max_dt_s, st.ramp_up_time_s, st.ramp_down_time_s)
         except TypeError:  # the dispatch refused the types: nothing ran
             return None
-        (code, _, total_t, inertia, grade, rolling, drag, yaw_t, total, yaw, p_in, slip_loss,
-         source, eta_slip, eta_drl, p_x, p_mu, n_bad, w_in, w_slip, w_roll, w_out, w_drl,
-         w_trans, w_engine, m_eta_slip, m_eta_drl, m_p_x, m_p_mu, drive, grip, per_km) = v
-        if code != BSTEP_OK:
+        if v[0] != BSTEP_OK:
             return None
         # -- the gate's state, as SafetyGate.apply leaves it
         g._last_t_s = t_s if last_t is None else max(last_t, t_s)
+        # (float(traction.total_force_n), as Pipeline._allocate takes it)
+        required = force if has_force else v[2]
+        short = required - v[8]
+        short_of_demand = abs(short) > self._residual_n + 1e-4 * abs(required)
+        n_bad = v[17]
+        safe_state = stale_or_stop or n_bad > 0.0
+        reasons: tuple[str, ...] = ()
+        if safe_state:
+            reasons = g._reasons(torque, torque, False, int(n_bad), wheel_fresh, demand_fresh)
+        return (t_s, estimate, wheel_fresh, demand_fresh, (has_yaw, force_n, has_force,
+                force_yaw, force_yaw_raw), required, v, short, short_of_demand,
+                (a_force, a_slip, torque, saturated), g._last.copy(), reasons, safe_state)
+
+    def _build(self, text: dict[bytes, str], raw: _Raw,
+               diags: list[Diagnostic | DeferredDiagnostic],
+               est_diag: Diagnostic | None) -> CycleOutput:
+        """The records of the cycle :meth:`_compute` ran (``text``: the pipeline's saturation
+        texts; ``est_diag``: the estimator's diagnostic, when the cycle reports one)."""
+        (t_s, estimate, wheel_fresh, demand_fresh, demand, required, v, short,
+         short_of_demand, arrays, command_torque, reasons, safe_state) = raw
+        has_yaw, force_n, has_force, force_yaw, force_yaw_raw = demand
+        a_force, a_slip, torque, saturated = arrays
+        (_, _, _, inertia, grade, rolling, drag, yaw_t, total, yaw, p_in, slip_loss, source,
+         eta_slip, eta_drl, p_x, p_mu, _, w_in, w_slip, w_roll, w_out, w_drl, w_trans, w_engine,
+         m_eta_slip, m_eta_drl, m_p_x, m_p_mu, drive, grip, per_km) = v
         # -- the records, as the steps make them
         # TractionDemand and the AllocationResult as traction_record and _Baseline.record
         # make them, written out here (a call and a dict each: a tenth of the cycle)
         traction = _new(TractionDemand)
         if has_force:
-            # (float(traction.total_force_n) and its yaw moment, as Pipeline._allocate
-            # takes them; the record keeps the demand's own values)
-            required = force
+            # (the record keeps the demand's own values; the allocation took floats)
             yaw_t = force_yaw
             assert force_n is not None
             _set(traction, "__dict__", {
@@ -147,12 +187,9 @@ class BaselineStep:
                 "grade_force_n": grade, "rolling_resistance_n": rolling, "air_drag_n": drag,
                 "yaw_moment_nm": force_yaw_raw})
         else:
-            required = total_t
             _set(traction, "__dict__", {
                 "total_force_n": required, "inertia_force_n": inertia, "grade_force_n": grade,
                 "rolling_resistance_n": rolling, "air_drag_n": drag, "yaw_moment_nm": yaw_t})
-        short = required - total
-        short_of_demand = abs(short) > self._residual_n + 1e-4 * abs(required)
         allocation = _new(AllocationResult)
         _set(allocation, "__dict__", {
             "status": _SATURATED if short_of_demand else _BASELINE, "torque_nm": torque,
@@ -164,12 +201,8 @@ class BaselineStep:
             "iterations": 0, "p_x": p_x, "p_mu": p_mu,
             "message": (f"{self._name}: cannot deliver {short:.1f} N of the demand"
                         if short_of_demand else "")})
-        safe_state = stale_or_stop or n_bad > 0.0
-        reasons: tuple[str, ...] = ()
-        if safe_state:
-            reasons = g._reasons(torque, torque, False, int(n_bad), wheel_fresh, demand_fresh)
         command = _new(TorqueCommand)
-        _set(command, "__dict__", {"t_s": float(t_s), "torque_nm": g._last.copy(),
+        _set(command, "__dict__", {"t_s": float(t_s), "torque_nm": command_torque,
                                    "safe_state": safe_state, "reasons": reasons})
         balance = _new(PowerBalance)
         _set(balance, "__dict__", {
@@ -182,15 +215,13 @@ class BaselineStep:
             "p_x": m_p_x, "p_mu": m_p_mu, "max_traction_n": drive, "grip_traction_n": grip,
             "resistance_n": rolling + grade + drag})  # (TractionDemand.resistance_n)
         # -- the diagnostics, in Pipeline._cycle's order
-        if p._new_estimate:
-            p._new_estimate = False
-            diags.append(Diagnostic("estimator", WARN, "; ".join(estimate.warnings))
-                         if estimate.warnings else _ESTIMATOR_OK)
+        if est_diag is not None:
+            diags.append(est_diag)
         deferred = _new(DeferredDiagnostic)
         deferred.name = "allocator"
         deferred.level = _SATURATED_LEVEL if short_of_demand else _BASELINE_LEVEL
         deferred._build = _alloc_diag
-        deferred._args = (allocation, saturated.tobytes(), self._names, p._saturated_text)
+        deferred._args = (allocation, saturated.tobytes(), self._names, text)
         diags.append(deferred)
         if safe_state:
             level = STALE if not (wheel_fresh and demand_fresh) else ERROR
@@ -204,3 +235,8 @@ class BaselineStep:
             "consumption_per_km": per_km, "diagnostic_parts": tuple(diags)})
         return out
 
+
+def _estimator_diagnostic(estimate: Estimate) -> Diagnostic:
+    """The estimator's diagnostic of a cycle on a new estimate (Pipeline._cycle's)."""
+    return (Diagnostic("estimator", WARN, "; ".join(estimate.warnings))
+            if estimate.warnings else _ESTIMATOR_OK)

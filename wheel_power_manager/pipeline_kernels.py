@@ -9,7 +9,10 @@ the numbers are bit for bit theirs):
 - :func:`tail_kernel`: the safety gate's safety.gate_kernel, then monitor.monitor_kernel on
   the command it made;
 - :func:`baseline_step`: a baseline pipeline's cycle after the intake, the inverse dynamics,
-  the baseline's allocation and :func:`tail_kernel` (baseline_step.py).
+  the baseline's allocation and :func:`tail_kernel` (baseline_step.py);
+- :func:`compare_cycle`: :func:`accept_kernel` then :func:`baseline_step`, a baseline
+  pipeline's whole cycle on an estimate made elsewhere (the replay's comparison strategies,
+  compare_step.ComparisonStep.compare).
 
 Why: a kernel call costs ~0.4 µs plus ~0.1 µs per array argument before it runs, and on
 8 wheels the work inside is less than that.  Where a fused call declines (TypeError from the
@@ -219,3 +222,98 @@ def baseline_step(block: F64, fixed: F64, speed_mps: float, accel_x_mps2: float,
     return (BSTEP_OK, t[0], t[1], t[2], t[3], t[4], t[5], t[6], q[1], q[2], q[3], q[4], q[5],
             q[6], q[7], q[8], q[9], g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], g[9],
             g[10], g[11], g[12], g[13], g[14])
+
+
+#: compare_cycle's ``ws`` rows: baseline_step's ``block`` (N_BSTEP_ROWS rows, the first n
+#: columns), its ``fixed`` (the first N_FIXED columns), the wheel speeds of the pipeline's
+#: last fresh wheel states (the first n columns)
+WS_FIXED = N_BSTEP_ROWS
+WS_SPEEDS = N_BSTEP_ROWS + 1
+N_WS_ROWS = N_BSTEP_ROWS + 2
+#: ``fixed`` after baseline_step's eleven: the allocator's force residual, the pipeline's
+#: stale-wheel age, then the gate's step dt (baseline_step's step_dt_s), max dt, ramp-up and
+#: ramp-down times (rewritten when the gate's settings change)
+(FIX_RESIDUAL, FIX_STALE_WHEEL, FIX_STEP_DT, FIX_MAX_DT, FIX_RAMP_UP,
+ FIX_RAMP_DOWN) = range(11, 17)
+N_FIXED = 17
+#: compare_cycle's ``cyc``: six per-wheel rows (C_* × n: the usable wheel speeds, the
+#: allocation's force, slip and torque, the command, the saturation flags as 1.0 / 0.0),
+#: then baseline_step's 32 values
+C_SPEEDS, C_FORCE, C_SLIP, C_TORQUE, C_COMMAND, C_SATURATED = range(6)
+N_CYCLE_ROWS = 6
+N_CYCLE_VALUES = 32
+#: compare_cycle's answer: its first nine values are the replay's books, then these
+R_CODE, R_ACCEPT, R_BAD, R_SHORT, R_WHEEL_FRESH = range(9, 14)
+
+
+@kernel(f"UniTuple(float64, 14)(float64[:, :], float64[:, :], {_F}, {_IN2}, {_IN}, {_F}, "
+        f"{_F}, {_F}, {_BOOL_IN}, boolean, {_IN}, boolean, {_F}, float64, float64, float64, "
+        "float64, float64, boolean, float64, float64, boolean, float64, float64, float64, "
+        "boolean, boolean, float64)")
+def compare_cycle(ws: F64, work: F64, last_nm: F64, gate_limits: F64, slip_estimate: F64,
+                  load: F64, radius: F64, friction: F64, wheel_valid: npt.NDArray[np.bool_],
+                  has_speeds: bool, speed_radps: F64, has_prev: bool, cyc: F64, slot: float,
+                  speed_mps: float, accel_x_mps2: float, grade_rad: float,
+                  yaw_accel_radps2: float, has_force: bool, force_n: float,
+                  force_yaw_nm: float, has_yaw: bool, t_s: float, rx_t_s: float,
+                  wheel_rx_t_s: float, demand_fresh: bool, estop: bool, last_t_s: float
+                  ) -> tuple[float, ...]:
+    """A baseline pipeline's ``supply_estimate(rx_t_s, estimate, speed_radps)`` then
+    ``step(t_s, None, demand)`` (compare_step.ComparisonStep.compare): :func:`accept_kernel`
+    into ``cyc``'s C_SPEEDS row, then :func:`baseline_step` (``ws`` rows WS_*) on those
+    speeds when fresh (kept in the WS_SPEEDS row), else on the pipeline's previous ones
+    (that row, if ``has_prev``), the wheel states fresh as Pipeline._cycle judges it
+    (``wheel_rx_t_s``: when they last were), its arrays into ``cyc``'s rows and its 32
+    values after them.
+
+    Returns 14 values: the replay's books (``slot``, the speed, the balance's engine, wheel
+    input, output, slip loss, driveline loss, rolling loss, the unallocated force), then at
+    R_CODE baseline_step's code (-1.0: the intake declined, R_ACCEPT its code), R_ACCEPT
+    accept_kernel's code, R_BAD the gate's count of non-finite targets, R_SHORT 1.0 when
+    the allocation is short of the demand (AllocationStatus.SATURATED), R_WHEEL_FRESH 1.0
+    when the wheel states are fresh.  Where anything declines, only ``cyc`` and
+    baseline_step's scratch are written.
+    """
+    nan = np.nan
+    n = last_nm.shape[0]
+    usable = cyc[C_SPEEDS * n:(C_SPEEDS + 1) * n]
+    code = accept_kernel(slip_estimate, load, radius, friction, wheel_valid, has_speeds,
+                         speed_radps, usable)
+    if code < 0:
+        return (nan, nan, nan, nan, nan, nan, nan, nan, nan, -1.0, float(code), nan, nan, nan)
+    fixed = ws[WS_FIXED, :N_FIXED]
+    if code == ACCEPT_FRESH:
+        rx = rx_t_s
+        speeds = usable
+        with_speeds = True
+    else:
+        rx = wheel_rx_t_s
+        speeds = ws[WS_SPEEDS, :n]
+        with_speeds = has_prev
+    wheel_fresh = (t_s - rx) <= fixed[FIX_STALE_WHEEL]
+    stale_or_stop = (not wheel_fresh) or (not demand_fresh) or estop
+    saturated = np.empty(n, dtype=np.bool_)
+    v = baseline_step(ws[:N_BSTEP_ROWS, :n], fixed, speed_mps, accel_x_mps2, grade_rad,
+                      yaw_accel_radps2, has_force, force_n, force_yaw_nm, has_yaw, load,
+                      friction, radius, slip_estimate, last_nm, work, with_speeds, speeds,
+                      cyc[C_FORCE * n:(C_FORCE + 1) * n], cyc[C_SLIP * n:(C_SLIP + 1) * n],
+                      cyc[C_TORQUE * n:(C_TORQUE + 1) * n], saturated, stale_or_stop,
+                      gate_limits, t_s, last_t_s, fixed[FIX_STEP_DT], fixed[FIX_MAX_DT],
+                      fixed[FIX_RAMP_UP], fixed[FIX_RAMP_DOWN])
+    if v[0] != BSTEP_OK:
+        return (nan, nan, nan, nan, nan, nan, nan, nan, nan, v[0], float(code), nan, nan, nan)
+    prev = ws[WS_SPEEDS]
+    for i in range(n):
+        if code == ACCEPT_FRESH:  # (the pipeline's speeds from now on)
+            prev[i] = usable[i]
+        cyc[C_COMMAND * n + i] = last_nm[i]
+        cyc[C_SATURATED * n + i] = 1.0 if saturated[i] else 0.0
+    base = N_CYCLE_ROWS * n
+    for i in range(N_CYCLE_VALUES):
+        cyc[base + i] = v[i]
+    # BaselineStep._compute's unallocated force and its test, the same operations
+    required = force_n if has_force else v[2]
+    short = required - v[8]
+    short_of_demand = abs(short) > fixed[FIX_RESIDUAL] + 1e-4 * abs(required)
+    return (slot, speed_mps, v[24], v[18], v[21], v[19], v[22], v[20], short, BSTEP_OK,
+            float(code), v[17], 1.0 if short_of_demand else 0.0, 1.0 if wheel_fresh else 0.0)

@@ -1,10 +1,13 @@
 """The records of the control cycle (pipeline.py, which re-exports them): its settings and
 what one cycle produces; :func:`float_estimate`, an estimate with the arrays the compiled
-stages take."""
+stages take; :class:`CycleOutputs`, several strategies' outputs of one cycle."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 
@@ -95,3 +98,64 @@ class CycleOutput:
         """(name, level) of each of :attr:`diagnostics`, in order, without formatting any
         message: what a recorder watching for level changes needs every cycle."""
         return tuple([(p.name, p.level) for p in self.diagnostic_parts])
+
+
+class LazyOutput(Protocol):
+    """A cycle whose CycleOutput is made when first asked for (compare_step.LazyCycle)."""
+
+    @property
+    def engine_w(self) -> float: ...
+
+    def output(self) -> CycleOutput: ...
+
+
+class CycleOutputs(Mapping[str, CycleOutput]):
+    """Strategy name → its CycleOutput, where an entry may be a :class:`LazyOutput`, made
+    into its CycleOutput on first read (then kept): the replay's comparison strategies,
+    whose records only an observer may read.  A pickle or copy holds the made records."""
+
+    __slots__ = ("_entries",)
+
+    def __init__(self, entries: dict[str, CycleOutput | LazyOutput]) -> None:
+        self._entries = entries
+
+    def __getitem__(self, name: str) -> CycleOutput:
+        out = self._entries[name]
+        if isinstance(out, CycleOutput):
+            return out
+        made = out.output()
+        self._entries[name] = made
+        return made
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def __repr__(self) -> str:
+        return f"CycleOutputs({dict(self.items())!r})"
+
+    def __reduce__(self) -> tuple[type[CycleOutputs], tuple[dict[str, CycleOutput]]]:
+        return CycleOutputs, ({name: self[name] for name in self._entries},)
+
+    def engine_ws(self, names: list[str]) -> list[float]:
+        """:meth:`engine_w` of each of ``names``, in order (one call for a cycle's row)."""
+        entries = self._entries
+        nan = math.nan
+        return [nan if (out := entries.get(name)) is None
+                else out.balance.engine_w if isinstance(out, CycleOutput) else out.engine_w
+                for name in names]
+
+    def engine_w(self, name: str) -> float:
+        """``self[name].balance.engine_w`` without making a lazy entry's records; NaN
+        when ``name`` has no output."""
+        out = self._entries.get(name)
+        if out is None:
+            return math.nan
+        if isinstance(out, CycleOutput):
+            return out.balance.engine_w
+        return out.engine_w

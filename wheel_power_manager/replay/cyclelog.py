@@ -17,6 +17,7 @@ from typing import IO
 import numpy as np
 
 from ..core.vehicle import FloatArray, VehicleParams
+from ..pipeline_types import CycleOutputs
 from .engine import CycleRecord
 from .rowfmt import MAX_FIELD, N_VALS, format_cycle_row
 
@@ -109,8 +110,11 @@ class CycleLog:
         outputs = rec.outputs
         nan = math.nan
         recorded = rec.recorded
-        engine = [o.balance.engine_w if (o := outputs.get(s)) is not None else nan
-                  for s in self.strategies]
+        if type(outputs) is CycleOutputs:  # (without making a lazy entry's records)
+            engine = outputs.engine_ws(self.strategies)
+        else:
+            engine = [o.balance.engine_w if (o := outputs.get(s)) is not None else nan
+                      for s in self.strategies]
         engine.append(recorded.engine_w if recorded is not None else nan)
         demand_in = rec.demand
         if demand_in is not None:

@@ -4,7 +4,10 @@ It drives :class:`~wheel_power_manager.pipeline.Pipeline` exactly as the live no
 timer at ``control_rate_hz`` on the (bag) clock; every tick the samples received since the
 previous tick form one SensorFrame.  Several pipelines see the same samples — the chosen
 strategy (its outputs are what a replay records) and the comparison strategies (optimal
-split, a baseline) — so "what would the optimal split have done" is one pass.
+split, a baseline) — so "what would the optimal split have done" is one pass.  A comparison
+strategy with a baseline allocator runs its cycle in one call on the shared estimate
+(compare_step.py), and its records are made only if an observer reads them
+(``CycleRecord.outputs``): its books take the kernel's numbers.
 
 Open loop: the recording does not react to the replayed commands, so each strategy is judged
 on the motion that was recorded.  The demand is the bag's demand topic (``"recorded"``, what
@@ -21,16 +24,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 
+from ..compare_step import ComparisonStep, LazyCycle, comparison_step_for
 from ..core.efficiency import PowerBalance
 from ..core.terrain import TerrainSpec
 from ..core.types import AllocationStatus, Demand, Estimate, SensorFrame, new_record
 from ..core.vehicle import VehicleParams
 from ..errors import InputError, WpmError
 from ..pipeline import CycleOutput, Pipeline, PipelineSettings
+from ..pipeline_types import CycleOutputs, LazyOutput
 from . import kernels as wk
 from .events import DemandSample, GroundSpeedSample, ImuSample, InputEvent, WheelSample
 from .frames import FrameAssembler
@@ -106,7 +111,8 @@ class CycleRecord(NamedTuple):
     demand: Demand | None
     #: the primary strategy's cycle (recorded to the output bag)
     primary: CycleOutput
-    #: every strategy's cycle by name (the primary included)
+    #: every strategy's cycle by name (the primary included; a comparison strategy's records
+    #: may be made when first read: pipeline_types.CycleOutputs)
     outputs: Mapping[str, CycleOutput]
     #: power balance of the recorded (measured) torques, when fresh ones exist
     recorded: PowerBalance | None
@@ -192,6 +198,16 @@ class ReplayEngine:
         self._pending_demand: Demand | None = None
         self._motion_accel = 0.0
         self._last_primary: CycleOutput | None = None
+        # The open-loop comparison strategies with a baseline allocator: their cycle on the
+        # shared estimate in one call, their records made only when an observer reads them
+        # (compare_step.ComparisonStep.compare, which declines to the usual calls where
+        # they would not take the fast paths).
+        self._lazy: dict[str, tuple[ComparisonStep, float]] = {}
+        if self._share_estimate:
+            for name in names[1:]:  # (the first is the recorded strategy's)
+                step = comparison_step_for(self.pipelines[name])
+                if step is not None:
+                    self._lazy[name] = (step, self._slot[name])
 
     # -- input -------------------------------------------------------------------------------
     def push(self, event: InputEvent) -> None:
@@ -272,8 +288,9 @@ class ReplayEngine:
     def _cycle(self, t_s: float) -> None:
         frame = self.frames.take()
         demand = self._demand(t_s)
-        outputs: dict[str, CycleOutput] = {}
+        outputs: dict[str, CycleOutput | LazyCycle] = {}
         estimate: Estimate | None = None
+        lazy = self._lazy
         for name, p in self.pipelines.items():
             try:
                 if estimate is None or frame is None:
@@ -282,6 +299,13 @@ class ReplayEngine:
                         estimate = out.estimate
                 else:
                     # The same frame, no applied torques: the same estimate, made once.
+                    fused = lazy.get(name)
+                    if fused is not None:  # the two calls below, the records when read
+                        cycle = fused[0].compare(p, t_s, frame.t_s, estimate,
+                                                 frame.wheel_speed_radps, demand, fused[1])
+                        if cycle is not None:
+                            outputs[name] = cycle
+                            continue
                     p.supply_estimate(frame.t_s, estimate, frame.wheel_speed_radps)
                     out = p.step(t_s, None, demand)
                 outputs[name] = out
@@ -293,6 +317,7 @@ class ReplayEngine:
         primary = outputs.get(self.settings.strategy)
         if primary is None:
             return
+        assert isinstance(primary, CycleOutput)  # (never a lazy one)
         dt = self.period_s
         self._cycles += 1
         if self._cycles == 1:
@@ -306,13 +331,18 @@ class ReplayEngine:
         # cycle_books, the rare cycle counts here)
         x: list[float] = []
         slot = self._slot
-        for name, out in outputs.items():
-            b = out.balance
-            alloc = out.allocation
-            x += (slot[name], out.estimate.speed_mps, b.engine_w, b.wheel_input_w, b.output_w,
-                  b.slip_loss_w, b.driveline_loss_w, b.rolling_loss_w,
+        for name, entry in outputs.items():
+            if isinstance(entry, LazyCycle):  # (its numbers in the slot's order)
+                x += entry.books
+                if entry.status is not _BASELINE or entry.safe_state:
+                    self.meters[name].count(entry.status, entry.safe_state)
+                continue
+            b = entry.balance
+            alloc = entry.allocation
+            x += (slot[name], entry.estimate.speed_mps, b.engine_w, b.wheel_input_w,
+                  b.output_w, b.slip_loss_w, b.driveline_loss_w, b.rolling_loss_w,
                   alloc.unallocated_force_n)
-            status, safe = alloc.status, out.command.safe_state
+            status, safe = alloc.status, entry.command.safe_state
             if (status is not _OPTIMAL and status is not _BASELINE) or safe:
                 self.meters[name].count(status, safe)
         if len(outputs) < len(slot):
@@ -320,7 +350,7 @@ class ReplayEngine:
         self._input[:] = x
         # The recorded torques (judged with the optimal pipeline's estimate) and the
         # primary's slips: one kernel call for their sums.
-        ref = outputs.get("optimal", primary).estimate
+        ref = outputs.get("optimal", primary).estimate  # (a lazy one's too: its estimate)
         est = primary.estimate
         recorded = None
         if cycle_books(self._ws, self.vehicle.driven,
@@ -334,7 +364,9 @@ class ReplayEngine:
                           alloc.status == _SATURATED, alloc.unallocated_force_n)
         self._last_primary = primary
         if self.on_cycle is not None:
-            self.on_cycle(CycleRecord(t_s, dt, frame, demand, primary, outputs, recorded))
+            entries = cast("dict[str, CycleOutput | LazyOutput]", outputs)
+            self.on_cycle(CycleRecord(t_s, dt, frame, demand, primary, CycleOutputs(entries),
+                                      recorded))
 
     def _measured_force_n(self, t_s: float) -> float | None:
         """Σ T_i / r_i of the fresh measured torques (nominal radii), N."""
