@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from wheel_power_manager.core import jit
@@ -38,3 +39,17 @@ def test_the_package_uses_a_versioned_cache_directory_and_children_share_it() ->
          "print(os.environ['NUMBA_CACHE_DIR']); print(numba.config.CACHE_DIR)"],
         capture_output=True, text=True, check=True, env=dict(os.environ)).stdout.split()
     assert out == [os.environ["NUMBA_CACHE_DIR"]] * 2
+
+
+def test_old_cache_directories_of_other_sources_are_pruned(tmp_path: Path) -> None:
+    keep, old, recent = (tmp_path / f"wpm-{k}" for k in ("keep", "old", "recent"))
+    for d in (keep, old, recent):
+        d.mkdir()
+        (d / "f.nbc").write_bytes(b"x")
+    (tmp_path / "other").mkdir()  # not a cache directory
+    day = time.time() - 2 * 24 * 3600
+    for path in (keep, keep / "f.nbc", old, old / "f.nbc"):
+        os.utime(path, (day, day))
+    assert jit.prune_caches(tmp_path, keep=keep.name) == [old]
+    assert keep.exists() and recent.exists() and not old.exists()
+    assert (tmp_path / "other").exists()

@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar, cast
@@ -75,12 +77,43 @@ def _use_versioned_cache() -> None:
     bases = [Path(user)] if user else [_PACKAGE_DIR / "__pycache__",
                                        Path.home() / ".cache" / "wheel_power_manager"]
     for base in bases:
+        fresh = not (base / tag).exists()
         if _writable(base / tag):
             # numba re-reads its configuration from the environment when that changes, so
             # the environment is set too (child processes then share the same directory)
             os.environ["NUMBA_CACHE_DIR"] = str(base / tag)
             setattr(numba.config, "CACHE_DIR", str(base / tag))  # noqa: B010 (untyped module attr)
+            if fresh:
+                prune_caches(base, keep=tag)
             return
+
+
+#: a cache directory of other sources not used for this long is removed (seconds)
+STALE_CACHE_S = 24 * 3600.0
+
+
+def prune_caches(base: Path, keep: str, *, older_than_s: float = STALE_CACHE_S) -> list[Path]:
+    """Remove the ``wpm-*`` cache directories under ``base`` but ``keep`` that were not
+    written for ``older_than_s``: each upgrade (or edit) of the kernels starts a fresh
+    directory of ~11 MB, and nothing reads an old one again.  A recent one is kept (another
+    process may still run that code); what cannot be removed is left.  The removed ones."""
+    removed: list[Path] = []
+    now = time.time()
+    try:
+        candidates = [d for d in base.iterdir() if d.name.startswith("wpm-") and d.name != keep
+                      and d.is_dir()]
+    except OSError:
+        return removed
+    for d in candidates:
+        try:
+            newest = max([d.stat().st_mtime, *(f.stat().st_mtime for f in d.iterdir())])
+        except OSError:
+            continue
+        if now - newest > older_than_s:
+            shutil.rmtree(d, ignore_errors=True)
+            if not d.exists():
+                removed.append(d)
+    return removed
 
 
 _use_versioned_cache()
