@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from test_pipeline_tail import _untimed, assert_same, random_estimate
+from test_pipeline_tail import _untimed, assert_same, disturb_gates, random_estimate
 
 import wheel_power_manager.baseline_step as baseline_step_module
 from wheel_power_manager.allocation.baselines import EqualTorqueAllocator
@@ -73,16 +73,7 @@ def test_one_call_cycle_equals_the_python_path(strategy: str,
         elif r < 0.23:
             demand = Demand(t_s=t, accel_x_mps2=math.nan)
         x = rng.random()
-        for p in (fast, ref):
-            if x < 0.02:
-                p.set_emergency_stop(bool(k % 2), "test")
-            elif x < 0.03:
-                p.gate.set_limits(-0.6 * np.asarray(V.max_torque_nm),
-                                  (0.5 + 0.01 * (k % 40)) * np.asarray(V.max_torque_nm))
-            elif x < 0.035:
-                p.gate.set_power_limit(np.full(N, 2e4 + 100.0 * k))
-            elif x < 0.04:
-                p.gate.set_rates(0.2 + 0.001 * k, 0.05)
+        disturb_gates((fast, ref), x, k)
         counts["estop"] += fast.gate.emergency_stop
         counts["limits"] += 0.02 <= x < 0.04
         est = random_estimate(base, rng)

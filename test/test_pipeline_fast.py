@@ -13,7 +13,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from alloc_problems import random_problem
-from test_pipeline_tail import _untimed, assert_same, random_estimate
+from test_pipeline_tail import _untimed, assert_same, disturb_gates, random_estimate
 
 from wheel_power_manager.allocation.baseline_kernels import (
     EQUAL_TORQUE,
@@ -297,16 +297,7 @@ def test_fused_cycle_equals_the_python_path(strategy: str,
         mode[0] = str(rng.choice(["ok"] * 12 + ["nan", "f32", "list", "short"]
                                  + ["jump", "zero"] * 2))
         x = rng.random()
-        for p in (fast, ref):
-            if x < 0.02:
-                p.set_emergency_stop(bool(k % 2), "test")
-            elif x < 0.03:
-                p.gate.set_limits(-0.6 * np.asarray(V.max_torque_nm),
-                                  (0.5 + 0.01 * (k % 40)) * np.asarray(V.max_torque_nm))
-            elif x < 0.035:
-                p.gate.set_power_limit(np.full(N, 2e4 + 100.0 * k))
-            elif x < 0.04:
-                p.gate.set_rates(0.2 + 0.001 * k, 0.05)
+        disturb_gates((fast, ref), x, k)
         counts["estop"] += fast.gate.emergency_stop
         counts["limits"] += 0.02 <= x < 0.04
         est = random_estimate(base, rng)

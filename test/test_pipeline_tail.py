@@ -119,6 +119,22 @@ def _untimed(diags: tuple[Diagnostic, ...]) -> list[tuple[object, ...]]:
             for d in diags]
 
 
+def disturb_gates(pipelines: tuple[Pipeline, ...], x: float, k: int) -> None:
+    """The operator's actions the record-for-record tests apply to every pipeline alike in
+    cycle ``k`` (``x``: a uniform draw): an e-stop toggled, new torque or power limits, new
+    rates."""
+    for p in pipelines:
+        max_torque = np.asarray(p.vehicle.max_torque_nm)
+        if x < 0.02:
+            p.set_emergency_stop(bool(k % 2), "test")
+        elif x < 0.03:
+            p.gate.set_limits(-0.6 * max_torque, (0.5 + 0.01 * (k % 40)) * max_torque)
+        elif x < 0.035:
+            p.gate.set_power_limit(np.full(p.vehicle.n_wheels, 2e4 + 100.0 * k))
+        elif x < 0.04:
+            p.gate.set_rates(0.2 + 0.001 * k, 0.05)
+
+
 def random_estimate(base: Estimate, rng: np.random.Generator) -> Estimate:
     n = V.n_wheels
     speed = float(rng.choice([0.0, rng.uniform(0.0, 20.0), rng.uniform(0.0, 20.0), np.nan]))

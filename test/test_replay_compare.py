@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_pipeline_tail import _untimed, assert_same, random_estimate
+from test_pipeline_tail import _untimed, assert_same, disturb_gates, random_estimate
 
 import wheel_power_manager.compare_step as compare_step_module
 from wheel_power_manager.compare_step import ComparisonStep, LazyCycle, comparison_step_for
@@ -91,16 +91,7 @@ def test_compare_equals_the_two_calls_and_the_python_path(strategy: str) -> None
         elif r < 0.23:
             demand = Demand(t_s=t, accel_x_mps2=math.nan)
         x = rng.random()
-        for p in (lazy_p, fast, ref):
-            if x < 0.02:
-                p.set_emergency_stop(bool(k % 2), "test")
-            elif x < 0.03:
-                p.gate.set_limits(-0.6 * np.asarray(V.max_torque_nm),
-                                  (0.5 + 0.01 * (k % 40)) * np.asarray(V.max_torque_nm))
-            elif x < 0.035:
-                p.gate.set_power_limit(np.full(N, 2e4 + 100.0 * k))
-            elif x < 0.04:
-                p.gate.set_rates(0.2 + 0.001 * k, 0.05)
+        disturb_gates((lazy_p, fast, ref), x, k)
         counts["estop"] += lazy_p.gate.emergency_stop
         est: Estimate = random_estimate(base, rng)
         y = rng.random()
