@@ -12,23 +12,23 @@ import math
 
 import numpy as np
 import pytest
-from test_pipeline_tail import _untimed, assert_same, disturb_gates, random_estimate
+from test_pipeline_tail import (
+    TERRAIN,
+    N,
+    PythonPathPipeline,
+    V,
+    _untimed,
+    assert_same,
+    disturb_gates,
+    random_demand,
+    random_estimate,
+)
 
 import wheel_power_manager.baseline_step as baseline_step_module
 from wheel_power_manager.allocation.baselines import EqualTorqueAllocator
-from wheel_power_manager.config import load_surfaces, load_vehicle
-from wheel_power_manager.core.terrain import uniform_terrain
 from wheel_power_manager.core.types import AllocationProblem, AllocationResult, Demand, SensorFrame
 from wheel_power_manager.errors import InputError
 from wheel_power_manager.pipeline import CycleOutput, Pipeline, PipelineSettings
-
-V = load_vehicle("man_10t_8x8")
-TERRAIN = uniform_terrain(load_surfaces()["concrete"], V.n_wheels)
-N = V.n_wheels
-
-
-class PythonPathPipeline(Pipeline):
-    _fast_paths = False
 
 
 def _counting(monkeypatch: pytest.MonkeyPatch) -> dict[str, int]:
@@ -60,18 +60,9 @@ def test_one_call_cycle_equals_the_python_path(strategy: str,
         dt = float(rng.choice([0.01, 0.01, 0.01, 0.0, -0.01, 0.2, 1.0]))
         counts["backwards"] += dt < 0.0
         t += dt
-        demand: Demand | None = None
-        r = rng.random()
-        if r < 0.8:
-            demand = Demand(t_s=t, accel_x_mps2=float(rng.uniform(-3, 3)),
-                            yaw_accel_radps2=float(rng.choice([0.0, rng.uniform(-1, 1)])))
-        if r < 0.2:
-            demand = Demand(t_s=t, force_n=float(rng.uniform(-6e4, 9e4)),
-                            yaw_moment_nm=rng.choice([None, 0.0, float(rng.uniform(-1e4, 1e4))]))
-            counts["force"] += 1
-            counts["yaw"] += demand.yaw_moment_nm is not None
-        elif r < 0.23:
-            demand = Demand(t_s=t, accel_x_mps2=math.nan)
+        demand = random_demand(rng, t)
+        counts["force"] += demand is not None and demand.force_n is not None
+        counts["yaw"] += demand is not None and demand.yaw_moment_nm is not None
         x = rng.random()
         disturb_gates((fast, ref), x, k)
         counts["estop"] += fast.gate.emergency_stop

@@ -13,7 +13,16 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 from alloc_problems import random_problem
-from test_pipeline_tail import _untimed, assert_same, disturb_gates, random_estimate
+from test_pipeline_tail import (
+    TERRAIN,
+    N,
+    PythonPathPipeline,
+    V,
+    _untimed,
+    assert_same,
+    disturb_gates,
+    random_estimate,
+)
 
 from wheel_power_manager.allocation.baseline_kernels import (
     EQUAL_TORQUE,
@@ -25,9 +34,7 @@ from wheel_power_manager.allocation.baseline_kernels import (
 from wheel_power_manager.allocation.cycle_kernels import N_BPART, N_INPUT
 from wheel_power_manager.allocation.fused_kernels import staged_baseline_cycle
 from wheel_power_manager.allocation.staging import rate_inputs
-from wheel_power_manager.config import load_surfaces, load_vehicle
 from wheel_power_manager.core.dynamics import traction_kernel
-from wheel_power_manager.core.terrain import uniform_terrain
 from wheel_power_manager.core.types import (
     AllocationProblem,
     AllocationResult,
@@ -49,20 +56,9 @@ from wheel_power_manager.pipeline_kernels import (
 )
 from wheel_power_manager.safety import SafetyGate, gate_kernel
 
-V = load_vehicle("man_10t_8x8")
-TERRAIN = uniform_terrain(load_surfaces()["concrete"], V.n_wheels)
-N = V.n_wheels
-
 
 def _bits(a: object) -> bytes:
     return np.asarray(a, dtype=float).tobytes()
-
-
-class PythonPathPipeline(Pipeline):
-    """Every step on its Python path: _accept_estimate, _traction, SafetyGate.apply,
-    CycleMonitor.evaluate."""
-
-    _fast_paths = False
 
 
 def test_accept_kernel_equals_the_python_checks() -> None:

@@ -27,6 +27,14 @@ from wheel_power_manager.pipeline import Pipeline, PipelineSettings
 
 V = load_vehicle("man_10t_8x8")
 TERRAIN = uniform_terrain(load_surfaces()["concrete"], V.n_wheels)
+N = V.n_wheels
+
+
+class PythonPathPipeline(Pipeline):
+    """Every step on its Python path (_accept_estimate, _traction, the allocator's Python
+    loop, SafetyGate.apply, CycleMonitor.evaluate): the record-for-record tests' reference."""
+
+    _fast_paths = False
 
 
 def _bits(a: object) -> bytes:
@@ -117,6 +125,23 @@ def assert_same(a: object, b: object, where: str) -> None:
 def _untimed(diags: tuple[Diagnostic, ...]) -> list[tuple[object, ...]]:
     return [(d.name, d.level, d.message, tuple(v for v in d.values if v[0] != "solve_time_us"))
             for d in diags]
+
+
+def random_demand(rng: np.random.Generator, t: float, max_force_n: float = 9e4
+                  ) -> Demand | None:
+    """The record-for-record tests' demand at ``t``: none (a stale demand), an acceleration
+    with or without a yaw acceleration, a force with or without a yaw moment, or NaN."""
+    demand: Demand | None = None
+    r = rng.random()
+    if r < 0.8:
+        demand = Demand(t_s=t, accel_x_mps2=float(rng.uniform(-3, 3)),
+                        yaw_accel_radps2=float(rng.choice([0.0, rng.uniform(-1, 1)])))
+    if r < 0.2:
+        demand = Demand(t_s=t, force_n=float(rng.uniform(-6e4, max_force_n)),
+                        yaw_moment_nm=rng.choice([None, 0.0, float(rng.uniform(-1e4, 1e4))]))
+    elif r < 0.23:
+        demand = Demand(t_s=t, accel_x_mps2=math.nan)
+    return demand
 
 
 def disturb_gates(pipelines: tuple[Pipeline, ...], x: float, k: int) -> None:

@@ -16,12 +16,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_pipeline_tail import _untimed, assert_same, disturb_gates, random_estimate
+from test_pipeline_tail import (
+    TERRAIN,
+    N,
+    PythonPathPipeline,
+    V,
+    _untimed,
+    assert_same,
+    disturb_gates,
+    random_demand,
+    random_estimate,
+)
 
 import wheel_power_manager.compare_step as compare_step_module
 from wheel_power_manager.compare_step import ComparisonStep, LazyCycle, comparison_step_for
-from wheel_power_manager.config import load_surfaces, load_vehicle, terrain_from_dict
-from wheel_power_manager.core.terrain import uniform_terrain
+from wheel_power_manager.config import load_surfaces, terrain_from_dict
 from wheel_power_manager.core.types import Demand, Estimate
 from wheel_power_manager.errors import InputError
 from wheel_power_manager.pipeline import CycleOutput, Pipeline, PipelineSettings
@@ -29,14 +38,6 @@ from wheel_power_manager.pipeline_types import CycleOutputs
 from wheel_power_manager.replay.cyclelog import CycleLog
 from wheel_power_manager.replay.engine import CycleRecord, ReplayEngine, ReplaySettings
 from wheel_power_manager.replay.events import DemandSample, WheelSample
-
-V = load_vehicle("man_10t_8x8")
-TERRAIN = uniform_terrain(load_surfaces()["concrete"], V.n_wheels)
-N = V.n_wheels
-
-
-class PythonPathPipeline(Pipeline):
-    _fast_paths = False
 
 
 def _same_output(a: CycleOutput, b: CycleOutput, where: str) -> None:
@@ -79,17 +80,8 @@ def test_compare_equals_the_two_calls_and_the_python_path(strategy: str) -> None
     for k in range(700):
         t += float(rng.choice([0.01, 0.01, 0.01, 0.0, -0.01, 0.2, 1.0]))
         rx = t - float(rng.choice([0.0, 0.003, 0.05, 0.3]))
-        demand: Demand | None = None
-        r = rng.random()
-        if r < 0.8:
-            demand = Demand(t_s=t, accel_x_mps2=float(rng.uniform(-3, 3)),
-                            yaw_accel_radps2=float(rng.choice([0.0, rng.uniform(-1, 1)])))
-        if r < 0.2:
-            demand = Demand(t_s=t, force_n=float(rng.uniform(-6e4, 9e4)),
-                            yaw_moment_nm=rng.choice([None, 0.0, float(rng.uniform(-1e4, 1e4))]))
-            counts["force"] += 1
-        elif r < 0.23:
-            demand = Demand(t_s=t, accel_x_mps2=math.nan)
+        demand = random_demand(rng, t)
+        counts["force"] += demand is not None and demand.force_n is not None
         x = rng.random()
         disturb_gates((lazy_p, fast, ref), x, k)
         counts["estop"] += lazy_p.gate.emergency_stop
