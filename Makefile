@@ -19,7 +19,7 @@ $(STAMP): requirements.txt requirements-dev.txt setup.py
 	$(PY) -m pip install -q --disable-pip-version-check -r requirements-dev.txt
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps -e .
 	@# compile the numba kernels once, at install, into their on-disk cache
-	$(PY) -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine'
+	$(PY) -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine, wheel_power_manager.io.bag_replay'
 	@touch $@
 
 demo: venv
@@ -31,7 +31,7 @@ lint: venv
 
 unit: venv
 	@# a kernel module may have changed since install: compile before the timed tests do
-	$(PY) -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine'
+	$(PY) -c 'import wheel_power_manager.pipeline, wheel_power_manager.sim, wheel_power_manager.replay.engine, wheel_power_manager.io.bag_replay'
 	$(VENV)/bin/pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
 
 vcan: venv

@@ -175,3 +175,18 @@ def test_declined_cycles_go_the_python_way(tmp_path: Path, cycles: list[CycleRec
             rec.record(nan_cycle)
     with pytest.raises(BagError, match="not open"):
         rec.record(cycles[11])
+
+
+def test_another_rosbags_release_writes_through_rosbags_the_same_bag(
+        tmp_path: Path, cycles: list[CycleRecord], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Under a rosbags release other than the pinned one the writer stands aside (rosbags'
+    own Writer.write, the recorder's Python path): the same bag, byte for byte."""
+    from wheel_power_manager.io import rosbags_internals
+
+    staged = _record(tmp_path / "staged", cycles[:300], staging=True)
+    assert staged._staged is not None
+    monkeypatch.setattr(rosbags_internals, "USABLE", False)
+    plain = _record(tmp_path / "rosbags", cycles[:300], staging=True)
+    assert plain._staged is None and plain.fast
+    assert ((tmp_path / "staged" / "bag" / "bag.mcap").read_bytes()
+            == (tmp_path / "rosbags" / "bag" / "bag.mcap").read_bytes())

@@ -35,6 +35,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from ..errors import BagError
+from . import rosbags_internals
 from .bag_journal import ChunkIndex, McapQueue, StagedPlan
 from .bag_metadata import fast_metadata_dump
 from .typestore_lazy import make_lazy
@@ -232,9 +233,11 @@ class BagWriter:
 
     @property
     def _puts_are_mcap(self) -> bool:
-        """Whether messages are framed here (MCAP, uncompressed, rosbags' McapWriter)."""
+        """Whether messages are framed here (MCAP, uncompressed, the pinned rosbags release
+        whose McapWriter internals the stage writes into)."""
         w = self._require_open()
-        return (self.storage == "mcap" and w.compression_mode == CompressionMode.NONE
+        return (rosbags_internals.USABLE and self.storage == "mcap"
+                and w.compression_mode == CompressionMode.NONE
                 and hasattr(w.storage, "chunk") and hasattr(w.storage, "channel_stats"))
 
     def _plain_channel(self, w: Writer, conn: Connection, topic: str) -> ChannelWriter:

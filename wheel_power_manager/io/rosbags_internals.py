@@ -1,11 +1,13 @@
-"""Whether the installed rosbags is the release whose internals two fast paths lean on.
+"""Whether the installed rosbags is the release whose internals the fast paths lean on.
 
-mcap_chunks.py (the chunk walk over rosbags' MCAP reader) and typestore_lazy.py (the
-deferred message code) use rosbags' private structures — the reader's chunk indexes, the
-typestore's cache and its code generators — as they are in the pinned release
-(requirements.txt).  Another release may arrange them differently, so both stand aside
-there and rosbags' public paths run, which are the reference the fast paths are tested
-against (test_mcap_chunks, test_typestore_lazy).
+mcap_chunks.py (the chunk walk over rosbags' MCAP reader), typestore_lazy.py (the
+deferred message code), bag_metadata.py (metadata.yaml read and written without ruamel)
+and the MCAP writer's stage (bag_journal.py, BagWriter: records framed into the writer's
+pending chunk, its chunk closer replaced) use rosbags' private structures as they are in
+the pinned release (requirements.txt).  Another release may arrange them differently, so
+they stand aside there and rosbags' public paths run, which are the reference the fast
+paths are tested against (test_mcap_chunks, test_typestore_lazy, test_bag_metadata,
+test_replay_io, test_replay_stage).
 """
 
 from __future__ import annotations
