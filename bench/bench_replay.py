@@ -122,16 +122,50 @@ class CycleTimer:
             self.rss.append((self.n, rss_mb()))
 
 
+class WallTimer:
+    """Only the wall time at every cycle (one perf_counter call): the observer of the
+    headline run, so that its figures are the replay's own (the CPU clocks and the
+    pipeline's timers of the breakdown run cost ≈ 15 µs per cycle here)."""
+
+    def __init__(self, cycles: int) -> None:
+        self.stamps = np.empty(cycles + 16)
+        self.n = 0
+        self._clock = time.perf_counter
+
+    def __call__(self, rec: CycleRecord) -> None:
+        n = self.n
+        if n < self.stamps.shape[0]:
+            self.stamps[n] = self._clock()
+        self.n = n + 1
+
+
 def throughput(bag: Path, out: Path, label: str, duration_s: float, **kw: Any) -> None:
+    """Two replays of ``bag``: the headline (cycles/s, real-time factor, the wall time per
+    cycle) uninstrumented but for one clock read per cycle, then the breakdown (CPU per
+    cycle, the pipeline's share, start-up and shut-down) with CPU clocks around the
+    pipeline's calls and at every cycle."""
     opts = replace(ReplayOptions(bags=(str(bag),), plots=False, duration_s=duration_s), **kw)
     if opts.out_dir:
         opts = replace(opts, out_dir=str(out / label))
+    wall_timer = WallTimer(round(duration_s * opts.control_rate_hz))
+    t = time.perf_counter()
+    cpu_start = time.process_time()
+    run = run_replay(opts, observer=wall_timer)
+    wall = time.perf_counter() - t
+    cpu = time.process_time() - cpu_start
+    us = np.diff(wall_timer.stamps[:min(wall_timer.n, wall_timer.stamps.shape[0])]) * 1e6
+    cycles = run.report.cycles
+    per = 1e6 / cycles
+    print(f"{label:<34} {cycles / wall:6.0f} cycles/s {run.report.duration_s / wall:5.1f}x real "
+          f"time | per cycle p50 {np.percentile(us, 50):6.0f} us p99 "
+          f"{np.percentile(us, 99):7.0f} us max {us.max():8.0f} us | CPU {cpu * per:5.0f}"
+          f" us/cycle = {run.report.duration_s / cpu:4.1f}x real time on a free core")
+    if opts.out_dir:
+        opts = replace(opts, out_dir=str(out / (label + " (breakdown)")))
     with StepClock() as steps:
         timer = CycleTimer(steps=steps)
-        t = time.perf_counter()
         cpu_start = time.process_time()
         run = run_replay(opts, observer=timer)
-        wall = time.perf_counter() - t
         cpu_end = time.process_time()
         cpu = cpu_end - cpu_start
     # CPU outside the steady state: up to the end of the first cycle (options, bags opened,
@@ -139,18 +173,11 @@ def throughput(bag: Path, out: Path, label: str, duration_s: float, **kw: Any) -
     # cycle (finishing the engine, closing the output bag, the report files)
     start_up = timer.first_cpu - cpu_start
     shut_down = cpu_end - timer.last_cpu
-    us = np.array(timer.dts) * 1e6
-    cycles = run.report.cycles
-    per = 1e6 / cycles
-    print(f"{label:<34} {cycles / wall:6.0f} cycles/s {run.report.duration_s / wall:5.1f}x real "
-          f"time | per cycle p50 {np.percentile(us, 50):6.0f} us p99 "
-          f"{np.percentile(us, 99):7.0f} us max {us.max():8.0f} us | CPU {cpu * per:5.0f}"
-          f" us/cycle = {run.report.duration_s / cpu:4.1f}x real time on a free core; "
-          f"pipeline {steps.cpu_s * per:5.0f} us, replay's own {(cpu - steps.cpu_s) * per:4.0f}"
-          f" us/cycle")
     k = max(timer.n - 1, 1)
     cpu_ss = (timer.last_cpu - timer.first_cpu) / k * 1e6
     step_ss = (timer.last_step - timer.first_step) / k * 1e6
+    print(f"{'':<34} breakdown run (timers on): CPU {cpu * per:5.0f} us/cycle, pipeline "
+          f"{steps.cpu_s * per:5.0f} us, replay's own {(cpu - steps.cpu_s) * per:4.0f} us")
     print(f"{'':<34} steady state (cycle 2 to {timer.n}): CPU {cpu_ss:5.0f} us/cycle, "
           f"pipeline {step_ss:5.0f} us, replay's own {cpu_ss - step_ss:4.0f} us/cycle")
     print(f"{'':<34} start-up (to the end of cycle 1) {start_up * 1e3:5.0f} ms CPU, "
@@ -172,6 +199,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="wpm_bench_") as tmp:
         tmpd = Path(tmp)
         bag = make_bag(tmpd, "bench_segment", seg_s)
+        # The first replay in a process imports what a replay needs on first use (rosbags'
+        # type store, the message code): a cost of the process, not of the replay's rate,
+        # measured here once so that every configuration below is measured alike.
+        t = time.process_time()
+        run_replay(ReplayOptions(bags=(str(bag),), plots=False, duration_s=1.0,
+                                 out_dir=str(tmpd / "warm-up")))
+        print(f"first replay in the process (1 s of bag): {time.process_time() - t:.2f} s CPU")
         throughput(bag, tmpd, "pipeline only (optimal)", seg_s, baselines=())
         throughput(bag, tmpd, "full: + output bag + equal_torque", seg_s, out_dir="x",
                    baselines=("equal_torque",))

@@ -20,8 +20,11 @@ from wheel_power_manager.core.vehicle import EnergySource
 from wheel_power_manager.replay import kernels, rowfmt
 from wheel_power_manager.replay.engine import balance_record
 from wheel_power_manager.replay.metrics import (
+    MAX_EVENTS,
     EnergyMeter,
     EnergyTotals,
+    MobilityEvent,
+    MobilityTracker,
     PackedEnergyMeter,
     SlipTracker,
 )
@@ -336,3 +339,24 @@ def test_trip_monitor_integrates_as_before() -> None:
     assert (trip.min_p_x, trip.min_p_mu) == (old.min_p_x, old.min_p_mu)
     assert old.latest is not None and trip.latest == PowerSample(*old.latest)
     assert trip.duration_s > 1.0
+
+
+def test_mobility_events_open_track_and_close() -> None:
+    """An event opens below the margin or on saturation, keeps its extremes while open
+    (non-finite indices count as recovered, a non-finite shortfall as none), and is
+    recorded when every index recovers; the number kept is capped, the count is not."""
+    t = MobilityTracker(margin=0.1)
+    t.add(0.0, 0.5, 0.5, False, 100.0)
+    t.add(0.01, 0.05, 0.5, False, 10.0)
+    t.add(0.02, 0.08, 0.02, False, math.nan)
+    t.add(0.03, math.nan, 0.5, True, -30.0)
+    t.add(0.04, 0.5, 0.5, False, 0.0)
+    assert t.events == [MobilityEvent(0.01, 0.03, 0.05, 0.02, 30.0)]
+    assert t.count == 1
+    t.add(0.05, 0.01, 0.5, False, 1.0)
+    t.finish()  # (an event open at the end is closed by finish)
+    assert t.events[-1] == MobilityEvent(0.05, 0.05, 0.01, 0.5, 1.0)
+    for k in range(2 * MAX_EVENTS):
+        t.add(1.0 + k, 0.0 if k % 2 == 0 else 1.0, 1.0, False, 0.0)
+    assert len(t.events) == MAX_EVENTS
+    assert t.count == 2 + MAX_EVENTS

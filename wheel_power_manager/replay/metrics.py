@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from array import array
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -212,7 +212,8 @@ class MobilityTracker:
         self.margin = margin
         self.events: list[MobilityEvent] = []
         self.count = 0
-        self._open: MobilityEvent | None = None
+        #: the open event's start_s, end_s, min_p_x, min_p_mu, max_unallocated_force_n
+        self._open: list[float] | None = None
 
     def add(self, t_s: float, p_x: float, p_mu: float, saturated: bool,
             unallocated_force_n: float) -> None:
@@ -223,20 +224,23 @@ class MobilityTracker:
         if active:
             unalloc = abs(unallocated_force_n) if math.isfinite(unallocated_force_n) else 0.0
             if ev is None:
-                self._open = MobilityEvent(t_s, t_s, px, pm, unalloc)
+                self._open = [t_s, t_s, px, pm, unalloc]
             else:
-                self._open = replace(ev, end_s=t_s, min_p_x=min(ev.min_p_x, px),
-                                     min_p_mu=min(ev.min_p_mu, pm),
-                                     max_unallocated_force_n=max(ev.max_unallocated_force_n,
-                                                                 unalloc))
+                # (a list while open: an event lasts many cycles, and dataclasses.replace
+                # of the frozen record every cycle cost ≈ 10 µs)
+                ev[1] = t_s
+                ev[2] = min(ev[2], px)
+                ev[3] = min(ev[3], pm)
+                ev[4] = max(ev[4], unalloc)
         elif ev is not None:
             self._close()
 
     def _close(self) -> None:
-        if self._open is not None:
+        ev = self._open
+        if ev is not None:
             self.count += 1
             if len(self.events) < MAX_EVENTS:
-                self.events.append(self._open)
+                self.events.append(MobilityEvent(ev[0], ev[1], ev[2], ev[3], ev[4]))
             self._open = None
 
     def finish(self) -> None:
