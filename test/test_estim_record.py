@@ -79,3 +79,26 @@ def test_a_copied_ring_makes_new_linked_sets() -> None:
     for dup in (copy.deepcopy(ring), pickle.loads(pickle.dumps(ring))):
         out, rows, valid = dup.take()
         assert all(r.base is out for r in rows) and valid.shape == (3,)
+
+
+def test_the_set_template_record_is_the_constructors() -> None:
+    ring = record.OutputRing(8, 3, size=2)
+    out, rows, valid, template = ring.take_set()
+    assert list(template) == [f.name for f in fields(Estimate)]
+    out[:] = np.arange(24.0).reshape(8, 3)
+    valid[:] = [True, False, True]
+    e = record.estimate_rows(1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, rows, valid, template)
+    r = Estimate(1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, rows[0], rows[1], rows[2], rows[3],
+                 rows[4], rows[5], rows[6], rows[7], valid, ())
+    _assert_same_estimate(e, r, "template")
+    assert list(vars(e)) == list(vars(r))
+    assert all(getattr(e, f.name) is getattr(r, f.name) for f in fields(Estimate)
+               if isinstance(getattr(r, f.name), np.ndarray))
+    # the template is the set's own and stays as it was (the record has a copy)
+    assert template["t_s"] is None and vars(e) is not template
+    first = id(template)
+    del out, rows, valid, template, r
+    ring.take_set()  # (the other set)
+    busy = ring.take_set()  # e still holds the first set's rows: a new one
+    assert id(busy[3]) != first and busy[3]["slip"] is busy[1][0]
+    assert e.slip.tobytes() == np.arange(3.0).tobytes()

@@ -8,7 +8,9 @@ numbers.
 Why: the kernel calls and the Python between them (the problem record, the allocator's
 output arrays and checks, the gate's and the monitor's calls) cost more than the work
 inside them on 8 wheels; each array argument of a call costs ~0.1 µs, so the pipeline's
-constant arrays come in one block (as pipeline_kernels.baseline_step's).
+constant arrays come in one block (as pipeline_kernels.baseline_step's), and
+:func:`optimal_step_rows` takes the estimate's arrays as the estimator's one output array,
+the outputs as the rows of one array and the gate's settings with the constants.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy.typing as npt
 
 from .allocation.native_kernels import N_OUT, OUT_DONE, OUT_USUAL, native_cycle
 from .core.jit import kernel
+from .estimation.fused import O_LOAD, O_MU, O_RADIUS, O_SLIP
 from .pipeline_kernels import (
     ACCEPT_FRESH,
     ACCEPT_NOT_FRESH,
@@ -47,6 +50,14 @@ N_CYCLE_OUT = O_TAIL + 15
 #: states count as fresh
 O_ACCEPT = N_CYCLE_OUT
 N_OSTEP_OUT = O_ACCEPT + 2
+#: optimal_step_rows' ``fixed``: optimal_step's eight (vehicle constants, monitor), then the
+#: gate's step dt, max dt, ramp-up and ramp-down times (rewritten when its settings change)
+FIX_STEP_DT, FIX_MAX_DT, FIX_RAMP_UP, FIX_RAMP_DOWN = range(8, 12)
+N_OSTEP_FIXED = 12
+#: optimal_step_rows' ``outs`` rows: the allocation's torque, force and slip, the usable
+#: wheel speeds of the intake, the command (the gate's ``last_nm`` after an OSTEP_OK cycle)
+R_TORQUE, R_FORCE, R_SLIP, R_USABLE, R_COMMAND = range(5)
+N_OUT_ROWS = 5
 
 _IN = "Array(float64, 1, 'A', readonly=True)"
 _IN2 = "Array(float64, 2, 'A', readonly=True)"
@@ -182,3 +193,38 @@ def optimal_step(block: F64, fixed: F64, speed_mps: float, accel_x_mps2: float,
             r[14], r[15], r[16], r[17], r[18], r[19], r[20], r[21], r[22], r[23], r[24], r[25],
             r[26], r[27], r[28], r[29], r[30], r[31], r[32], r[33], r[34], r[35], r[36],
             float(code), fresh)
+
+
+@kernel(f"UniTuple(float64, {N_OSTEP_OUT})(float64[:, :], {_IN}, float64[:, :], {_BOOL_IN}, "
+        f"{_F}, {_IN2}, {_F}, {_IN}, float64[:, :], boolean[:], float64[:, :], float64[:, :], "
+        "float64[:], int64[:], float64, float64, float64, float64, float64, float64, float64, "
+        "float64, float64, float64, float64, boolean, boolean, boolean, boolean, boolean, "
+        "boolean, boolean, boolean)")
+def optimal_step_rows(block: F64, fixed: F64, rows: F64, wheel_valid: B8, last_nm: F64,
+                      gate_limits: F64, wheel_speed: F64, new_speeds: F64, outs: F64,
+                      saturated: B8, inp: F64, work: F64, vec: F64, ptrs: I64,
+                      speed_mps: float, accel_x_mps2: float, grade_rad: float,
+                      yaw_accel_radps2: float, force_n: float, force_yaw_nm: float,
+                      rx_t_s: float, wheel_rx_t_s: float, stale_wheel_s: float, t_s: float,
+                      last_t_s: float, has_force: bool, has_yaw: bool, has_speeds: bool,
+                      intake: bool, has_new_speeds: bool, demand_fresh: bool, estop: bool,
+                      warm: bool) -> tuple[float, ...]:
+    """:func:`optimal_step` with fewer arguments (each array argument costs ~0.1 µs of
+    dispatch): the estimate's per-wheel arrays as the rows of ``rows``, the estimator's
+    output array (layout estimation.fused.O_*), the gate's settings in ``fixed``
+    (FIX_*), the outputs (torque, force, slip, usable speeds) as the rows of ``outs``
+    (R_*), the command copied into its R_COMMAND row after an OSTEP_OK cycle.  The same
+    call on the same numbers: the same values."""
+    r = optimal_step(block, fixed, speed_mps, accel_x_mps2, grade_rad, yaw_accel_radps2,
+                     has_force, force_n, force_yaw_nm, has_yaw, rows[O_LOAD], rows[O_MU],
+                     rows[O_RADIUS], rows[O_SLIP], last_nm, has_speeds, wheel_speed, intake,
+                     wheel_valid, has_new_speeds, new_speeds, outs[R_USABLE], rx_t_s,
+                     wheel_rx_t_s, stale_wheel_s, demand_fresh, estop, gate_limits, t_s,
+                     last_t_s, fixed[FIX_STEP_DT], fixed[FIX_MAX_DT], fixed[FIX_RAMP_UP],
+                     fixed[FIX_RAMP_DOWN], inp, warm, work, vec, ptrs, outs[R_TORQUE],
+                     saturated, outs[R_FORCE], outs[R_SLIP])
+    if r[0] == OSTEP_OK:
+        command = outs[R_COMMAND]
+        for i in range(min(command.shape[0], last_nm.shape[0])):
+            command[i] = last_nm[i]
+    return r

@@ -20,13 +20,21 @@ records are built.  What it does not handle goes the usual way:
   with the allocator's step replaced by native_path.finish_rare on what the kernel left,
   which is what run_native does after the same call.
 
+The call's overhead is kept down (each array argument costs ~0.1 µs of dispatch, a fresh
+array ~0.5 µs): an estimate the pipeline's estimator made on the rows of its output array
+(its OutputRing.made) goes in as that one array (optimal_kernels.optimal_step_rows, else
+optimal_step with the arrays one by one); the cycle's output arrays are the rows of one
+array of a small ring, handed out again only when nothing refers to them (reference counts,
+as estimation.record.OutputRing does), so no record ever sees its arrays change.
+
 test_pipeline_optimal compares it with pipelines that take every step's Python path,
-record for record.
+record for record; test_pipeline_optimal_rows the packed call with the general one.
 """
 
 from __future__ import annotations
 
 import math
+from sys import getrefcount
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,12 +50,25 @@ from .core.types import (
     Estimate,
     TorqueCommand,
 )
-from .core.vehicle import FloatArray
+from .core.vehicle import BoolArray, FloatArray
 from .cycle_tail import demand_terms
 from .diagnostics import ALLOCATION_LEVEL, ERROR, OK, STALE, WARN, DeferredDiagnostic, Diagnostic
 from .diagnostics import allocator_diagnostic as _alloc_diag
 from .errors import InputError
-from .optimal_kernels import N_OSTEP_ROWS, O_ACCEPT, OSTEP_OK, OSTEP_RARE, optimal_step
+from .optimal_kernels import (
+    FIX_MAX_DT,
+    FIX_RAMP_DOWN,
+    FIX_RAMP_UP,
+    FIX_STEP_DT,
+    N_OSTEP_FIXED,
+    N_OSTEP_ROWS,
+    N_OUT_ROWS,
+    O_ACCEPT,
+    OSTEP_OK,
+    OSTEP_RARE,
+    optimal_step,
+    optimal_step_rows,
+)
 from .pipeline_kernels import ACCEPT_BAD_ESTIMATE, ACCEPT_BAD_SPEEDS, ACCEPT_FRESH
 from .pipeline_types import CycleOutput
 from .safety import GateSettings
@@ -69,6 +90,27 @@ _ESTIMATOR_OK = Diagnostic("estimator", OK, "all wheels valid")
 # core.types.new_record written out (see cycle_tail.py)
 _new = object.__new__
 _set = object.__setattr__
+_UNSET = object()
+#: a set of the cycle's output arrays: optimal_step_rows' ``outs``, its rows (torque, force,
+#: slip, usable wheel speeds, command), the saturation flags and the fields of an
+#: AllocationResult on them
+_Outputs = tuple[FloatArray, tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray],
+                 BoolArray, dict[str, object]]
+#: the keys of the AllocationResult record made below, in its order
+_RESULT_FIELDS = ("status", "torque_nm", "force_n", "slip", "total_force_n", "yaw_moment_nm",
+                  "unallocated_force_n", "unallocated_yaw_moment_nm", "saturated",
+                  "slip_loss_w", "driveline_loss_w", "slip_efficiency", "driveline_efficiency",
+                  "solve_time_us", "iterations", "p_x", "p_mu", "message")
+
+
+def _refs(s: _Outputs) -> int:
+    """The reference counts of a set's arrays added up: each is at least what it is while
+    only the ring holds the set, so the sum is that sum exactly when nothing else refers to
+    any of them (no record, view or pipeline state)."""
+    outs, rows, saturated, _ = s
+    r0, r1, r2, r3, r4 = rows
+    return (getrefcount(outs) + getrefcount(saturated) + getrefcount(r0) + getrefcount(r1)
+            + getrefcount(r2) + getrefcount(r3) + getrefcount(r4))
 
 
 def optimal_step_for(p: Pipeline) -> OptimalStep | None:
@@ -97,12 +139,45 @@ class OptimalStep:
         self._block = block
         self._period = p._period
         self._gate_settings: GateSettings | None = None
-        self._step_dt = 0.0
-        self._fixed = np.array([*p._vehicle_consts, mon._eta_src, float(mon._fuel), mon._g_e],
-                               dtype=float)
+        # (then the gate's settings, FIX_*, written when they change)
+        fixed = np.zeros(N_OSTEP_FIXED)
+        fixed[:FIX_STEP_DT] = (*p._vehicle_consts, mon._eta_src, float(mon._fuel), mon._g_e)
+        self._fixed = fixed
         self._n = p._n
         self._shape = (p._n,)
         self._names = p.vehicle.wheel_names
+        #: the estimator whose output arrays (its OutputRing.made) go in as one
+        self._estimator = p.estimator
+        #: cycle_tail.demand_terms of the demand _terms_of (kept: its identity is checked)
+        self._terms_of: object = _UNSET
+        self._terms = demand_terms(None)
+        #: the output arrays, reused once nothing refers to them (np.empty costs ~0.5 µs in a
+        #: replay's cycle, and each array argument of the call ~0.1 µs)
+        self._sets = [self._new_set() for _ in range(4)]
+        #: (iterations, OSQP iterations) as the kernel gives them → iterations, message
+        self._counts: dict[tuple[float, float], tuple[int, str]] = {}
+        self._free = _refs(self._sets[0])
+        self._next = 0
+
+    def __getstate__(self) -> dict[str, object]:
+        # A copy (deepcopy, pickle) would unlink the rows from their array: new sets then.
+        return {k: v for k, v in self.__dict__.items() if k not in ("_sets", "_free")}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._sets = [self._new_set() for _ in range(4)]
+        self._free = _refs(self._sets[0])
+        self._next = 0
+
+    def _new_set(self) -> _Outputs:
+        outs = np.empty((N_OUT_ROWS, self._n))
+        rows = (outs[0], outs[1], outs[2], outs[3], outs[4])
+        saturated = np.empty(self._n, _BOOL)
+        # an OPTIMAL AllocationResult's fields on them, in its order, the numbers to be set
+        template = dict.fromkeys(_RESULT_FIELDS)
+        template.update({"status": _OPTIMAL, "torque_nm": rows[0], "force_n": rows[1],
+                         "slip": rows[2], "saturated": saturated})
+        return outs, rows, saturated, template
 
     def usable(self, allocator: object) -> bool:
         """Whether ``allocator`` is the one this was made for, nothing patched on it, its
@@ -130,43 +205,67 @@ class OptimalStep:
             if estimate is None:
                 estimate = p._prior
             new_speeds = _NO_SPEEDS
-            usable = _NO_SPEEDS
             valid = _NO_FLAGS
             rx_t = math.nan
         else:
             rx_t, estimate, given = intake
             new_speeds = _NO_SPEEDS if given is None else given
-            usable = np.empty(self._n)
             valid = estimate.wheel_valid
         demand_fresh = (t_s - p._demand_rx_t_s) <= p._stale_demand_s
+        d = p._demand
+        if d is not self._terms_of:  # (a demand holds for cycles: read once; it is frozen)
+            self._terms = demand_terms(d)
+            self._terms_of = d
         (accel, yaw_acc, has_yaw, force_n, has_force, force, force_yaw,
-         force_yaw_raw) = demand_terms(p._demand)
+         force_yaw_raw) = self._terms
         g = p.gate
         st = g.settings
+        fixed = self._fixed
         if st is not self._gate_settings:  # (the dt of the gate's step_up_view(period))
             self._gate_settings = st
-            self._step_dt = min(max(self._period, 0.0), st.max_dt_s)
+            fixed[FIX_STEP_DT] = min(max(self._period, 0.0), st.max_dt_s)
+            fixed[FIX_MAX_DT] = st.max_dt_s
+            fixed[FIX_RAMP_UP] = st.ramp_up_time_s
+            fixed[FIX_RAMP_DOWN] = st.ramp_down_time_s
         last_t = g._last_t_s
         a = self._allocator
         native = a._native
         assert native is not None
-        n = self._n
-        torque = np.empty(n)
-        saturated = np.empty(n, _BOOL)
-        force_out = np.empty(n)
-        slip_out = np.empty(n)
+        # output arrays nothing else refers to (the next set of the ring, else a new one)
+        k = self._next
+        sets = self._sets
+        self._next = k + 1 if k + 1 < len(sets) else 0
+        arrays = sets[k]
+        if _refs(arrays) != self._free:
+            arrays = sets[k] = self._new_set()
+        outs, (torque, force_out, slip_out, usable, command_nm), saturated, template = arrays
         e = estimate
+        # an estimate the estimator made on the rows of one array: that array for them
+        made = self._estimator._ring.made if p.estimator is self._estimator else None
+        rows = made[1] if made is not None and made[0] is e else None
+        packed = rows is not None
         try:
-            v = optimal_step(
-                self._block, self._fixed, e.speed_mps, accel, e.grade_rad, yaw_acc,
-                has_force, force, force_yaw, has_yaw, e.normal_load_n, e.friction_peak,
-                e.rolling_radius_m, e.slip, g._last, speeds is not None,
-                _NO_SPEEDS if speeds is None else speeds, intake is not None, valid,
-                new_speeds is not _NO_SPEEDS, new_speeds, usable, rx_t, p._wheel_rx_t_s,
-                p._stale_wheel_s, demand_fresh, g._estop, g._limits, t_s,
-                math.nan if last_t is None else last_t, self._step_dt, st.max_dt_s,
-                st.ramp_up_time_s, st.ramp_down_time_s, a._inp, a._warm, a._work, a._vec,
-                native.pointers, torque, saturated, force_out, slip_out)
+            if rows is not None:
+                v = optimal_step_rows(
+                    self._block, fixed, rows, valid, g._last, g._limits,
+                    _NO_SPEEDS if speeds is None else speeds, new_speeds, outs, saturated,
+                    a._inp, a._work, a._vec, native.pointers, e.speed_mps, accel,
+                    e.grade_rad, yaw_acc, force, force_yaw, rx_t, p._wheel_rx_t_s,
+                    p._stale_wheel_s, t_s, math.nan if last_t is None else last_t,
+                    has_force, has_yaw, speeds is not None, intake is not None,
+                    new_speeds is not _NO_SPEEDS, demand_fresh, g._estop, a._warm)
+            else:
+                v = optimal_step(
+                    self._block, fixed, e.speed_mps, accel, e.grade_rad, yaw_acc,
+                    has_force, force, force_yaw, has_yaw, e.normal_load_n, e.friction_peak,
+                    e.rolling_radius_m, e.slip, g._last, speeds is not None,
+                    _NO_SPEEDS if speeds is None else speeds, intake is not None, valid,
+                    new_speeds is not _NO_SPEEDS, new_speeds, usable, rx_t,
+                    p._wheel_rx_t_s, p._stale_wheel_s, demand_fresh, g._estop, g._limits,
+                    t_s, math.nan if last_t is None else last_t, fixed[FIX_STEP_DT],
+                    st.max_dt_s, st.ramp_up_time_s, st.ramp_down_time_s, a._inp, a._warm,
+                    a._work, a._vec, native.pointers, torque, saturated, force_out,
+                    slip_out)
         except (TypeError, ValueError):  # the dispatch refused the types: nothing ran
             if intake is None:
                 return None
@@ -218,24 +317,40 @@ class OptimalStep:
          per_km, _, _) = v
         # -- the allocator's and the gate's state, as run_native and SafetyGate.apply leave it
         a._warm = True
-        g._last_t_s = t_s if last_t is None else max(last_t, t_s)
+        # (max(last_t, t_s): t_s only when larger; both finite)
+        g._last_t_s = t_s if last_t is None or t_s > last_t else last_t
         # -- the records, as the steps make them
-        iterations, osqp_iters = int(it), int(osqp_it)
+        counts = self._counts.get((it, osqp_it))
+        if counts is None:  # (the message of these counts, made once)
+            iterations, osqp_iters = int(it), int(osqp_it)
+            counts = self._counts[(it, osqp_it)] = (
+                iterations, usual_message(iterations, osqp_iters))
+        iterations, message = counts
         allocation = _new(AllocationResult)
-        _set(allocation, "__dict__", {
-            "status": _OPTIMAL, "torque_nm": torque, "force_n": force_out, "slip": slip_out,
-            "total_force_n": total, "yaw_moment_nm": yaw, "unallocated_force_n": unalloc,
-            "unallocated_yaw_moment_nm": yaw_miss, "saturated": saturated,
-            "slip_loss_w": slip_loss, "driveline_loss_w": drl_loss,
-            "slip_efficiency": eta_slip, "driveline_efficiency": eta_drl,
-            "solve_time_us": 1e6 * solve_s, "iterations": iterations, "p_x": p_x,
-            "p_mu": p_mu, "message": usual_message(iterations, osqp_iters)})
+        # (the set's fields with the scalars set: an 18-entry dict literal costs more)
+        r = template.copy()
+        r["total_force_n"] = total
+        r["yaw_moment_nm"] = yaw
+        r["unallocated_force_n"] = unalloc
+        r["unallocated_yaw_moment_nm"] = yaw_miss
+        r["slip_loss_w"] = slip_loss
+        r["driveline_loss_w"] = drl_loss
+        r["slip_efficiency"] = eta_slip
+        r["driveline_efficiency"] = eta_drl
+        r["solve_time_us"] = 1e6 * solve_s
+        r["iterations"] = iterations
+        r["p_x"] = p_x
+        r["p_mu"] = p_mu
+        r["message"] = message
+        _set(allocation, "__dict__", r)
         safe_state = stale_or_stop or n_bad > 0.0
         reasons: tuple[str, ...] = ()
         if safe_state:
             reasons = g._reasons(torque, torque, False, int(n_bad), wheel_fresh, demand_fresh)
         command = _new(TorqueCommand)
-        _set(command, "__dict__", {"t_s": float(t_s), "torque_nm": g._last.copy(),
+        # (the kernel's copy of the gate's torque on the packed call)
+        _set(command, "__dict__", {"t_s": float(t_s),
+                                   "torque_nm": command_nm if packed else g._last.copy(),
                                    "safe_state": safe_state, "reasons": reasons})
         balance = _new(PowerBalance)
         _set(balance, "__dict__", {

@@ -161,7 +161,12 @@ class Pipeline:
     def step(self, t_s: float, frame: SensorFrame | None, demand: Demand | None) -> CycleOutput:
         """Run one control cycle at ``t_s`` (s, caller's clock).  ``frame`` None: no new
         sensor data (the watchdog); the cycle runs on the newest estimate."""
-        diags = self._take_inputs(t_s, demand)
+        last_in = self._last_t_s  # (_take_inputs' usual case written out: nothing to take)
+        if demand is None and last_in is not None and last_in <= t_s and math.isfinite(t_s):
+            diags: list[Diagnostic | DeferredDiagnostic] = []
+            self._last_t_s = t_s
+        else:
+            diags = self._take_inputs(t_s, demand)
         # the one-call cycle while the allocator is still the one it was made for
         fused = (self._baseline_step or self._optimal_step) if self._fast_paths else None
         if fused is not None and not fused.usable(self.allocator):

@@ -11,17 +11,17 @@ Mahalanobis gate rejects the rest.
 
 Cost: an ordinary cycle is one compiled call (:func:`.fused.fused_cycle`: the stages of
 :meth:`WheelStateEstimator._step_python` with the same operations in the same order, so
-bit-identical) plus a little Python around it; the CPython glue between a dozen kernel
-calls, the Python objects and the Estimate's ten array copies had cost ~55 µs of the
-~80 µs an 8-wheel cycle took.  The rare cycles (first frame, all wheels or the ground speed
-outside their gates, lift-off, non-finite filter) are finished by the Python path, and the
-warning strings are built only when the kernel's code says there are any.
+bit-identical) plus a little Python around it (the glue between a dozen kernel calls had
+cost ~55 µs of ~80 µs on 8 wheels).  The rare cycles (first frame, all wheels or the ground
+speed outside their gates, lift-off, non-finite filter) are finished by the Python path,
+and the warnings are worded only when the kernel's code says there are any.  The
+Estimate's arrays are the rows of one reused array (record.OutputRing; its ``made``).
 
-The frame's arrays go into the kernel as they are (the Python conversions and shape checks
-had cost ~5 µs a cycle in the replay): its signature admits only float64 vectors (anything
-else is a TypeError at the call, before any work) and it checks their lengths and the time
-first (:data:`.fused.STOP_INPUT`, nothing written).  A frame that does not fit, a time or
-ground speed that is not a plain float, and the first frame take ``_step_checked``, which
+The frame's arrays go into the kernel as they are (conversions and shape checks had cost
+~5 µs a cycle): its signature admits only float64 vectors (anything else is a TypeError at
+the call, before any work) and it checks their lengths and the time first
+(:data:`.fused.STOP_INPUT`, nothing written).  A frame that does not fit, a time or ground
+speed that is not a plain float, and the first frame take ``_step_checked``, which
 converts, checks and words everything as before.
 """
 
@@ -45,7 +45,7 @@ from .gating import WheelGate, per_wheel, scalar_inputs, torque_inputs
 from .inputs import F64, ND, flat_vector, input_warnings, plain
 from .inputs import given as _given
 from .loads import LoadEstimator
-from .record import OutputRing
+from .record import ROWS_ARE_FIELDS, OutputRing
 from .record import estimate as _estimate
 from .record import estimate_rows as _estimate_rows
 from .recovery import Recovery
@@ -157,7 +157,9 @@ class WheelStateEstimator:
         # forms (lists, other dtypes) go to the checked step without trying.
         if not (((type(omega) is ND and omega.dtype is F64) or plain(omega))
                 and ((type(torque) is ND and torque.dtype is F64) or plain(torque))
-                and plain(acc) and plain(gyr) and plain(applied_torque_nm) and plain(defl)):
+                and plain(acc) and plain(gyr)  # (None written out: a call costs more)
+                and (applied_torque_nm is None or plain(applied_torque_nm))
+                and (defl is None or plain(defl))):
             return self._step_checked(frame, applied_torque_nm)
         nan = self._nan
         return self._run(frame, nan if omega is None else omega,
@@ -172,7 +174,7 @@ class WheelStateEstimator:
              applied_given: FloatArray | None, checked: bool) -> Estimate:
         """The fused cycle; unless the inputs are ``checked``, a refused call (TypeError, no
         work done) or STOP_INPUT (nothing written) sends the frame to the checked step."""
-        out, rows, valid = self._ring.take()
+        out, rows, valid, template = self._ring.take_set()
         try:
             res = fused_cycle(
                 self._vec, self._big, self._speed.buf, omega, torque, applied,
@@ -203,8 +205,9 @@ class WheelStateEstimator:
         self._t_last = t
         self._yaw = yaw
         self._speed.publish(int(m))
-        est = _estimate_rows(t, v, p00, a, p11, yaw, grade, rows, valid)
+        est = _estimate_rows(t, v, p00, a, p11, yaw, grade, rows, valid, template)
         self._last = est
+        self._ring.made = (est, out) if ROWS_ARE_FIELDS else None
         return est
 
     def _step_checked(self, frame: SensorFrame, applied_torque_nm: FloatArray | None

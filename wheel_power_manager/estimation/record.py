@@ -22,7 +22,11 @@ _FIELDS = ("t_s", "speed_mps", "speed_var", "accel_mps2", "accel_var", "yaw_rate
 _DIRECT = (tuple(f.name for f in fields(Estimate)) == _FIELDS
            and not hasattr(Estimate, "__post_init__") and "__slots__" not in vars(Estimate)
            and "__setstate__" not in vars(Estimate))
+#: the fields that are an OutputRing set's rows, in their order (fused.O_*)
+_ROW_FIELDS = ("slip", "slip_var", "normal_load_n", "normal_load_var", "rolling_radius_m",
+               "friction_utilisation", "friction_peak", "friction_peak_var")
 _new = object.__new__
+_set = object.__setattr__
 
 
 def estimate(t: float, v: float, p00: float, a: float, p11: float, yaw: float, grade: float,
@@ -44,11 +48,26 @@ def estimate(t: float, v: float, p00: float, a: float, p11: float, yaw: float, g
 
 #: a fused cycle's outputs: the (8, n) array the kernel fills, its rows, the validity
 Outputs = tuple[FloatArray, tuple[FloatArray, ...], BoolArray]
+#: and the fields of an Estimate on them, the scalars None (:func:`estimate_rows`)
+OutputSet = tuple[FloatArray, tuple[FloatArray, ...], BoolArray, dict[str, object]]
 
 
-def _refs(s: Outputs) -> tuple[int, ...]:
-    out, rows, valid = s
-    return (getrefcount(out), getrefcount(valid), *[getrefcount(r) for r in rows])
+#: whether an Estimate made here holds the rows of its set as they are (its fields are the
+#: arrays given): then the set's array stands for them (OutputRing.made)
+ROWS_ARE_FIELDS = _DIRECT
+
+
+def _refs(s: OutputSet) -> int:
+    """The reference counts of a set's arrays added up: each is at least what it is while
+    only the ring holds the set, so the sum is that sum exactly when nothing else refers to
+    any of them."""
+    out, rows, valid, _ = s
+    if len(rows) != 8:
+        return getrefcount(out) + getrefcount(valid) + sum(map(getrefcount, rows))
+    r0, r1, r2, r3, r4, r5, r6, r7 = rows  # (the fused cycle's eight, written out)
+    return (getrefcount(out) + getrefcount(valid) + getrefcount(r0) + getrefcount(r1)
+            + getrefcount(r2) + getrefcount(r3) + getrefcount(r4) + getrefcount(r5)
+            + getrefcount(r6) + getrefcount(r7))
 
 
 class OutputRing:
@@ -64,6 +83,10 @@ class OutputRing:
         self._sets = [self._new() for _ in range(size)]
         self._free = _refs(self._sets[0])
         self._next = 0
+        #: the newest Estimate made on a set's rows as they are, with the set's array
+        #: (WheelStateEstimator sets it; the optimal pipeline passes that array for the
+        #: estimate's per-wheel arrays), or None; not kept by a copy
+        self.made: tuple[Estimate, FloatArray] | None = None
 
     def __getstate__(self) -> tuple[int, int, int]:
         # A copy (deepcopy, pickle) would unlink the rows from their array: make new sets.
@@ -72,12 +95,28 @@ class OutputRing:
     def __setstate__(self, state: tuple[int, int, int]) -> None:
         self.__init__(*state)  # type: ignore[misc]
 
-    def _new(self) -> Outputs:
+    def _new(self) -> OutputSet:
         n_out, n = self._shape
         out = np.empty(self._shape)
-        return out, tuple([out[i] for i in range(n_out)]), np.empty(n, dtype=np.bool_)
+        rows = tuple([out[i] for i in range(n_out)])
+        valid = np.empty(n, dtype=np.bool_)
+        # (a 17-entry dict literal costs ~0.8 µs more than a copy with 7 entries set)
+        template: dict[str, object] = {}
+        if n_out == len(_ROW_FIELDS):
+            template = dict.fromkeys(_FIELDS)
+            template.update(zip(_ROW_FIELDS, rows, strict=True))
+            template["wheel_valid"] = valid
+            template["warnings"] = ()
+        return out, rows, valid, template
 
     def take(self) -> Outputs:
+        out, rows, valid, _ = self.take_set()
+        return out, rows, valid
+
+    def take_set(self) -> OutputSet:
+        """:meth:`take`, and the fields of an ordinary cycle's Estimate on the set (the
+        scalars None; :func:`estimate_rows`).  Forgets :attr:`made`."""
+        self.made = None
         k = self._next
         sets = self._sets
         self._next = k + 1 if k + 1 < len(sets) else 0
@@ -88,13 +127,25 @@ class OutputRing:
 
 
 def estimate_rows(t: float, v: float, p00: float, a: float, p11: float, yaw: float,
-                  grade: float, rows: tuple[FloatArray, ...], valid: BoolArray) -> Estimate:
+                  grade: float, rows: tuple[FloatArray, ...], valid: BoolArray,
+                  template: dict[str, object] | None = None) -> Estimate:
     """:func:`estimate` of an ordinary cycle (no warnings) on the rows of an
-    :class:`OutputRing` set."""
+    :class:`OutputRing` set (``template``: its fields, :meth:`OutputRing.take_set`)."""
     if not _DIRECT:
         return Estimate(t, v, p00, a, p11, yaw, grade, rows[0], rows[1], rows[2], rows[3],
                         rows[4], rows[5], rows[6], rows[7], valid, ())
     est: Estimate = _new(Estimate)
+    if template:  # (the same dict, in the same order)
+        d = template.copy()
+        d["t_s"] = t
+        d["speed_mps"] = v
+        d["speed_var"] = p00
+        d["accel_mps2"] = a
+        d["accel_var"] = p11
+        d["yaw_rate_radps"] = yaw
+        d["grade_rad"] = grade
+        _set(est, "__dict__", d)
+        return est
     est.__dict__.update({
         "t_s": t, "speed_mps": v, "speed_var": p00, "accel_mps2": a, "accel_var": p11,
         "yaw_rate_radps": yaw, "grade_rad": grade, "slip": rows[0], "slip_var": rows[1],
