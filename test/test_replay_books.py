@@ -118,6 +118,36 @@ def test_row_kernel_is_the_row_format() -> None:
                                    slip) == -1
 
 
+
+def test_a_batch_of_rows_is_the_rows_one_by_one() -> None:
+    """format_cycle_rows: each row as format_cycle_row writes it, one after another; it
+    stops at a row declined (the rows before it written, the position after them)."""
+    rng = np.random.default_rng(17)
+    n, k = 8, 3
+    n_vals = rowfmt.N_VALS + k
+    rows = np.empty((40, n_vals + 2 * n))
+    for i, row in enumerate(rows):
+        row[:rowfmt.N_VALS] = (1.7e9 + 0.01 * i, rng.normal(5.0, 3.0), rng.normal(),
+                               rng.normal(0.0, 1e4), rng.uniform(), rng.uniform(), 400.0,
+                               float(i % 2))
+        row[rowfmt.N_VALS:] = rng.normal(0.0, 800.0, k + 2 * n)
+    status = np.frombuffer(b"saturated", dtype=np.uint8)
+    want = np.zeros(1 << 16, dtype=np.uint8)
+    ends = [5]
+    for row in rows:
+        ends.append(rowfmt.format_cycle_row(want, ends[-1], row[:n_vals], status,
+                                            row[n_vals:n_vals + n], row[n_vals + n:]))
+    buf = np.zeros(1 << 16, dtype=np.uint8)
+    assert rowfmt.format_cycle_rows(buf, 5, rows, len(rows), status, n_vals, n) == (
+        ends[-1], len(rows))
+    assert buf[5:ends[-1]].tobytes() == want[5:ends[-1]].tobytes()
+    rows[23, rowfmt.V_FORCE] = 1e12  # out of the exact range: declined
+    buf[:] = 0
+    assert rowfmt.format_cycle_rows(buf, 5, rows, len(rows), status, n_vals, n) == (
+        ends[23], 23)
+    assert buf[5:ends[23]].tobytes() == want[5:ends[23]].tobytes()
+    assert rowfmt.format_cycle_rows(buf, 5, rows[24:], 3, status, n_vals, n)[1] == 3
+
 def _balances(rng: np.random.Generator, count: int) -> list[PowerBalance]:
     out = []
     for i in range(count):
@@ -268,12 +298,17 @@ def test_cycles_csv_rows_the_kernel_declines_are_formatted_by_python(tmp_path: P
 
     calls = []
 
-    def decline(*args: object) -> int:
+    def decline(buf: np.ndarray, pos: int, rows: np.ndarray, count: int, status: np.ndarray,
+                n_vals: int, n: int) -> tuple[int, int]:
+        """Every other call declines its first row; the others write one row and decline
+        the next (so rows of every kind go both ways)."""
         calls.append(1)
-        return -1 if len(calls) % 2 else rowfmt.format_cycle_row(*args)  # type: ignore[arg-type]
+        if len(calls) % 2:
+            return pos, 0
+        return rowfmt.format_cycle_rows(buf, pos, rows, 1, status, n_vals, n)
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(cyclelog, "format_cycle_row", decline)
+    mp.setattr(cyclelog, "format_cycle_rows", decline)
     try:
         slow = tmp_path / "slow"
         run_replay(dataclasses.replace(opts, out_dir=str(slow)))

@@ -96,9 +96,19 @@ class McapQueue:
     # -- puts ---------------------------------------------------------------------------------
     def single(self, cid: int, topic: str) -> ChannelWriter:
         self._topics[cid] = topic
+        put_raw = self.put_raw
 
         def put(t_ns: int, data: bytes) -> None:
-            self.put_raw(cid, t_ns, data)
+            # put_raw's usual case inline (an input copied: ~2 per cycle, a Python call
+            # less each); anything else goes through put_raw, which checks and raises
+            if self.open and type(data) is bytes:
+                code = stage_raw(self.stage, self.state, self.index, cid, t_ns, data)
+                if code == 0:
+                    return
+                if code == SPLIT:
+                    self.close_split()
+                    return
+            put_raw(cid, t_ns, data)
 
         return put
 
@@ -227,7 +237,13 @@ class McapQueue:
         self._moved.append((cids, ts, offs))
         self._times(chunk, int(ts.min()), int(ts.max()))
         w, storage, counts, topics = self._w, self._storage, self._counts, self._topics
-        ids, k = np.unique(cids, return_counts=True)
+        if int(cids.min()) >= 0 and int(cids.max()) < 2**16:
+            # (channel ids are small: counted in one pass, not sorted as np.unique does)
+            per_id = np.bincount(cids)
+            ids = np.flatnonzero(per_id)
+            k = per_id[ids]
+        else:
+            ids, k = np.unique(cids, return_counts=True)
         for cid, c in zip(ids.tolist(), k.tolist(), strict=True):
             storage.channel_stats[cid] += c
             w.counts[cid] += c

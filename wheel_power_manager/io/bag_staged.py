@@ -12,6 +12,7 @@ framed as rosbags frames a message; a difference undoes that put and turns it of
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -20,12 +21,16 @@ import numpy.typing as npt
 from ..pipeline import CycleOutput
 from .bag_journal import MCAP_MESSAGE, McapQueue, StagedPlan
 from .bag_status import StatusParts
-from .bag_templates import efficiency_values, mobility_values
 from .bag_writer import BagWriter
 from .mcap_kernels import (
     BAD_BASE,
     BAD_SPACE,
     N_PARTS,
+    N_PLAN,
+    P_CIDS,
+    P_N,
+    P_OFFSETS,
+    P_TRIP,
     S_TRIP,
     SPLIT,
     ST_POS,
@@ -52,10 +57,16 @@ class StagedOutputs:
         self._plans = (commands, status)
         self._heads = np.frombuffer(b"".join(heads), dtype=np.uint8)
         self._offsets = np.cumsum([0, *map(len, heads)], dtype=np.int64)
-        self._cids = np.array(status, dtype=np.int64)
-        self._n = n_wheels
-        self._n_trip = n_trip
+        plan = np.zeros(N_PLAN, dtype=np.int64)
+        plan[P_N], plan[P_TRIP] = n_wheels, n_trip
+        plan[P_CIDS:P_OFFSETS] = status
+        plan[P_OFFSETS:] = self._offsets
+        #: the constants the kernels take (mcap_kernels.P_*), one argument
+        self._plan = plan
         self._sc = np.zeros(S_TRIP + n_trip)
+        #: packs the scalars into _sc (struct: what the Python path packs them with)
+        self._pack_scalars = struct.Struct(f"={S_TRIP + n_trip}d").pack_into
+        self._sc_mv = self._sc.data
         self._cmd_size = commands_size(self._offsets, n_wheels)
         self._status_size = status_size(self._offsets, n_wheels, n_trip, 0)
         #: False once a record differed from the Python path's (never staged again)
@@ -79,14 +90,19 @@ class StagedOutputs:
         q = self._q
         if not q.open:
             return False  # (the Python path raises)
+        checking = self._checks[0]
+        saved = None
         try:
             for _ in range(3):  # (again after making room or reading the chunk's offset)
-                saved = self._saved(0, q)
-                code = stage_commands(q.stage, q.state, q.index, self._heads, self._offsets,
-                                      self._cids, t_ns, out.t_s, out.command.torque_nm,
-                                      self._n)
-                if code >= 0 or not self._settle(code, self._cmd_size, 2):
+                if checking:
+                    saved = q.state.copy()
+                code = stage_commands(q.stage, q.state, q.index, self._heads, self._plan,
+                                      t_ns, out.t_s, out.command.torque_nm)
+                if code == 0 and not checking:
+                    return True  # (the usual case: _done has nothing to do)
+                if code >= 0 or (code != BAD_BASE and code != BAD_SPACE):
                     break
+                q.settle(code, self._cmd_size, 2)
         except (TypeError, ValueError):  # not the kernel's types
             return False
         return code >= 0 and self._done(0, code, saved, t_ns, expected)
@@ -99,42 +115,43 @@ class StagedOutputs:
         if not q.open:
             return False  # (the Python path raises)
         prefix, status, saturated, iterations, solve = parts
-        e, a = out.estimate, out.allocation
+        e, a, b, m = out.estimate, out.allocation, out.balance, out.mobility
         sc = self._sc
+        checking = self._checks[1]
+        saved = None
         try:
-            sc[:] = (out.t_s, e.t_s, e.speed_mps, e.speed_var, e.accel_mps2, e.accel_var,
-                     e.yaw_rate_radps, e.grade_rad,
-                     *efficiency_values(out.balance, out.consumption_per_km),
-                     *mobility_values(out.mobility), a.total_force_n, a.unallocated_force_n,
-                     a.yaw_moment_nm, a.unallocated_yaw_moment_nm, solve, a.slip_loss_w,
-                     a.driveline_loss_w, a.p_x, a.p_mu, *trip)
+            # the scalars (S_*) packed by struct as the Python path packs them, in
+            # efficiency_values' and mobility_values' order (inline: two calls less;
+            # test_replay_stage compares)
+            self._pack_scalars(
+                self._sc_mv, 0, out.t_s, e.t_s, e.speed_mps, e.speed_var, e.accel_mps2,
+                e.accel_var, e.yaw_rate_radps, e.grade_rad,
+                b.slip_efficiency, b.driveline_efficiency, b.running_gear_efficiency,
+                b.overall_efficiency, b.wheel_input_w, b.slip_loss_w, b.rolling_loss_w,
+                b.driveline_loss_w, b.transmission_loss_w, b.output_w, b.engine_w,
+                out.consumption_per_km,
+                m.p_x, m.p_mu, m.max_traction_n, m.grip_traction_n, m.resistance_n,
+                a.total_force_n, a.unallocated_force_n, a.yaw_moment_nm,
+                a.unallocated_yaw_moment_nm, solve, a.slip_loss_w, a.driveline_loss_w, a.p_x,
+                a.p_mu, *trip)
             for _ in range(3):  # (again after making room or reading the chunk's offset)
-                saved = self._saved(1, q)
+                if checking:
+                    saved = q.state.copy()
                 code = stage_status(
-                    q.stage, q.state, q.index, self._heads, self._offsets, self._cids, t_ns,
-                    sc, self._n_trip, out.command.torque_nm, e.slip, e.slip_var,
-                    e.normal_load_n, e.normal_load_var, e.rolling_radius_m,
-                    e.friction_utilisation, e.friction_peak, e.friction_peak_var,
-                    e.wheel_valid, a.torque_nm, a.force_n, a.slip, a.saturated, prefix,
-                    status, saturated, iterations, self._n)
-                size = self._status_size + len(prefix) + len(status) + len(saturated)
-                if code >= 0 or not self._settle(code, size, 9):
+                    q.stage, q.state, q.index, self._heads, self._plan, t_ns, sc,
+                    out.command.torque_nm, e.slip, e.slip_var, e.normal_load_n,
+                    e.normal_load_var, e.rolling_radius_m, e.friction_utilisation,
+                    e.friction_peak, e.friction_peak_var, e.wheel_valid, a.torque_nm,
+                    a.force_n, a.slip, a.saturated, prefix, status, saturated, iterations)
+                if code == 0 and not checking:
+                    return True  # (the usual case: _done has nothing to do)
+                if code >= 0 or (code != BAD_BASE and code != BAD_SPACE):
                     break
-        except (TypeError, ValueError):  # not the kernel's types or sizes
+                q.settle(code, self._status_size + len(prefix) + len(status)
+                         + len(saturated), 9)
+        except (TypeError, ValueError, struct.error):  # not the kernel's types or sizes
             return False
         return code >= 0 and self._done(1, code, saved, t_ns, expected)
-
-    def _settle(self, code: int, size: int, records: int) -> bool:
-        """A put refused for its base or its room: make them (True: put it again); any
-        other refusal declines the put."""
-        if code in (BAD_BASE, BAD_SPACE):
-            self._q.settle(code, size, records)
-            return True
-        return False
-
-    def _saved(self, kind: int, q: McapQueue) -> npt.NDArray[np.int64] | None:
-        """The stage's state before a put that is to be compared (None: no more checks)."""
-        return q.state.copy() if self._checks[kind] else None
 
     def _done(self, kind: int, code: int, saved: npt.NDArray[np.int64] | None, t_ns: int,
               expected: Callable[[], tuple[bytes, ...]]) -> bool:

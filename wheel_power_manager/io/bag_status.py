@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from ..core.types import AllocationResult
+from ..core.types import AllocationResult, AllocationStatus
 from .bag_templates import DiagnosticStatusEncoder
 
 #: the numbers of the allocation status, as AllocationEncoder.status_msg formats them
@@ -39,6 +39,11 @@ class AllocationStatusCdr:
         self._levels: dict[str, int] = {}
         #: the prefix and the status's text by (level, message)
         self._fixed: dict[tuple[int, str], tuple[bytes, bytes]] = {}
+        #: the same by the types and values of r.status and r.message as given (a status of
+        #: AllocationStatus or str, a str message: str() and the f-string are then fixed by
+        #: the value), so :meth:`parts` finds them without formatting anything (the level
+        #: of a status, once known, never changes)
+        self._by_status: dict[tuple[type, object, type, object], tuple[bytes, bytes]] = {}
 
     @property
     def key_blocks(self) -> tuple[bytes, ...]:
@@ -58,6 +63,30 @@ class AllocationStatusCdr:
     def parts(self, r: AllocationResult) -> StatusParts | None:
         """What the compiled writer needs to write :meth:`encode`'s bytes, or None when it
         cannot (a NUL in a text, iterations not an int: :meth:`encode` can)."""
+        status, message = r.status, r.message
+        try:
+            fixed = self._by_status.get((type(status), status, type(message), message))
+        except TypeError:  # (unhashable: not a key of it)
+            fixed = None
+        if fixed is not None:
+            # (the usual case: _saturated inline)
+            flags = r.saturated.tolist()
+            if True in flags:
+                sat = ",".join(n for n, f in zip(self._names, flags, strict=True) if f)
+                if "\x00" in sat:
+                    return None
+                sat_b = sat.encode()
+            else:
+                sat_b = b""
+            iterations = r.iterations
+            if type(iterations) is not int:
+                return None
+            return (*fixed, sat_b, iterations,
+                    0.0 if self._deterministic else r.solve_time_us)
+        return self._parts(r)
+
+    def _parts(self, r: AllocationResult) -> StatusParts | None:
+        """:meth:`parts` of a status and message not seen before."""
         status = str(r.status)
         level = self._level(r, status)
         message = status + (f": {r.message}" if r.message else "")
@@ -67,6 +96,9 @@ class AllocationStatusCdr:
                 return None
             fixed = self._fixed[(level, message)] = (self._cdr.prefix(level, message),
                                                      status.encode())
+        if ((type(r.status) is AllocationStatus or type(r.status) is str)
+                and type(r.message) is str and len(self._by_status) < 4096):
+            self._by_status[(type(r.status), r.status, str, r.message)] = fixed
         sat = self._saturated(r)
         iterations = r.iterations
         if type(iterations) is not int or "\x00" in sat:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionMode
@@ -304,38 +305,76 @@ def close_mcap_chunk(storage: Any, index: ChunkIndex | None) -> None:
     messages rosbags itself put in ``chunk.msgs``, packed per channel in numpy."""
     chunk = storage.chunk
     size = chunk.bio.tell()
-    data = storage.compressor(chunk.bio.getvalue())
+    data: bytes | memoryview
+    if storage.compression == "":
+        # uncompressed (rosbags' compressor is the identity then): the chunk's bytes as
+        # they are, without copying its megabyte first
+        data = chunk.bio.getbuffer()
+    else:
+        data = storage.compressor(chunk.bio.getvalue())
+    n_data = len(data)
     comp = storage.compression.encode()
     head = (struct.pack("<QQQII", chunk.message_start_time, chunk.message_end_time, size, 0,
-                        len(comp)) + comp + struct.pack("<Q", len(data)))
+                        len(comp)) + comp + struct.pack("<Q", n_data))
     out = storage.bio
     chunk_start = out.tell()
-    out.write(struct.pack("<BQ", 0x06, len(head) + len(data)))
+    out.write(struct.pack("<BQ", 0x06, len(head) + n_data))
     out.write(head)
-    out.write(data)
+    try:
+        out.write(data)
+    finally:
+        if isinstance(data, memoryview):
+            data.release()  # (the chunk's BytesIO is free again)
     chunk_end = out.tell()
     cids, ts, offs = _chunk_index(chunk.msgs, index)
     offsets: list[tuple[int, int]] = []
-    if len(cids):
-        # by channel, in the order of each channel's first message (rosbags' dict order)
-        ids, first = np.unique(cids, return_index=True)
-        for cid in ids[np.argsort(first)].tolist():
-            sel = cids == cid
-            pairs = np.empty((int(np.count_nonzero(sel)), 2), dtype="<u8")
-            pairs[:, 0] = ts[sel]
-            pairs[:, 1] = offs[sel]
-            offsets.append((cid, out.tell()))
-            out.write(struct.pack("<BQHI", 0x07, 6 + pairs.nbytes, cid, pairs.nbytes))
-            out.write(pairs.tobytes())
+    # the message index: by channel, in the order of each channel's first message (rosbags'
+    # dict order), each channel's (time, offset) pairs in record order
+    for cid, pairs in _by_channel(cids, ts, offs):
+        offsets.append((cid, out.tell()))
+        out.write(struct.pack("<BQHI", 0x07, 6 + pairs.nbytes, cid, pairs.nbytes))
+        out.write(pairs.tobytes())
     index_rec = BytesIO()
     index_rec.write(struct.pack("<QQQQI", chunk.message_start_time, chunk.message_end_time,
                                 chunk_start, chunk_end - chunk_start, len(offsets) * 10))
     for cid, offset in offsets:
         index_rec.write(struct.pack("<HQ", cid, offset))
     index_rec.write(struct.pack("<QI", out.tell() - chunk_end, len(comp)) + comp)
-    index_rec.write(struct.pack("<QQ", len(data), size))
+    index_rec.write(struct.pack("<QQ", n_data, size))
     storage.chunks.append(index_rec)
     storage.chunk = type(chunk)(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
+def _by_channel(cids: npt.NDArray[np.int64], ts: npt.NDArray[np.int64],
+                offs: npt.NDArray[np.int64]) -> list[tuple[int, npt.NDArray[np.uint64]]]:
+    """Each channel of ``cids`` (in the order of its first record) with its records'
+    (time, offset) pairs as little-endian uint64, in record order."""
+    n = len(cids)
+    if not n:
+        return []
+    if int(cids.min()) >= 0 and int(cids.max()) < 2**16:
+        # (MCAP channel ids are uint16: a stable sort of 16-bit keys is numpy's radix sort,
+        # ~20x faster on a chunk's ~10^4 records than a mask per channel)
+        c16 = cids.astype(np.uint16)
+        order = np.argsort(c16, kind="stable")
+        run = c16[order]
+        starts = np.flatnonzero(np.concatenate(([True], run[1:] != run[:-1])))
+        ends = np.append(starts[1:], n)
+        pairs = np.empty((n, 2), dtype="<u8")
+        pairs[:, 0] = ts[order]
+        pairs[:, 1] = offs[order]
+        # (the first record of a channel's run is its first in the chunk: a stable sort)
+        return [(int(run[starts[j]]), pairs[starts[j]:ends[j]])
+                for j in np.argsort(order[starts], kind="stable").tolist()]
+    out: list[tuple[int, npt.NDArray[np.uint64]]] = []
+    ids, first = np.unique(cids, return_index=True)
+    for cid in ids[np.argsort(first)].tolist():
+        sel = cids == cid
+        block = np.empty((int(np.count_nonzero(sel)), 2), dtype="<u8")
+        block[:, 0] = ts[sel]
+        block[:, 1] = offs[sel]
+        out.append((cid, block))
+    return out
 
 
 def _chunk_index(msgs: Mapping[int, list[tuple[int, int]]], index: ChunkIndex | None

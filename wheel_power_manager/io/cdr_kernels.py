@@ -14,12 +14,14 @@ number out of that exact range makes the writer decline (-1) and the caller use 
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from llvmlite import ir  # type: ignore[import-untyped]
 from numba import types
+from numba.core import cgutils
 from numba.extending import intrinsic
 
 from ..core.jit import kernel
@@ -30,7 +32,8 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 B1 = npt.NDArray[np.bool_]
 
-RO_U8 = "Array(uint8, 1, 'A', readonly=True)"
+#: the template parts: contiguous (each part is copied as one block)
+RO_U8 = "Array(uint8, 1, 'C', readonly=True)"
 RO_F8 = "Array(float64, 1, 'A', readonly=True)"
 RO_B1 = "Array(boolean, 1, 'A', readonly=True)"
 RO_I8 = "Array(int64, 1, 'A', readonly=True)"
@@ -62,11 +65,68 @@ def _f64_bits_typer(typingctx: object, x: object) -> object:
 _f64_bits: Any = intrinsic(_f64_bits_typer)
 
 
+def _store_typer(width: int) -> Any:
+    """An intrinsic that stores the ``width`` low bits of a uint64 at ``stage[p:]`` in one
+    unaligned store (native order: used on little-endian machines only).
+
+    Why: LLVM does not merge the byte stores of a shift loop; written byte by byte a double
+    cost ~4.5 ns, and a status cycle writes ~230 of them."""
+    def typer(typingctx: object, stage: Any, p: object, value: object) -> object:
+        def codegen(context: Any, builder: ir.IRBuilder, signature: Any,
+                    args: list[ir.Value]) -> ir.Value:
+            arr = context.make_array(signature.args[0])(context, builder, args[0])
+            ity = ir.IntType(width)
+            v = args[2] if width == 64 else builder.trunc(args[2], ity)
+            ptr = builder.bitcast(builder.gep(arr.data, [args[1]]), ity.as_pointer())
+            builder.store(v, ptr, align=1)
+            return context.get_dummy_value()
+
+        return types.void(stage, types.int64, types.uint64), codegen
+
+    return typer
+
+
+_store_u64: Any = intrinsic(_store_typer(64))
+_store_u32: Any = intrinsic(_store_typer(32))
+_store_u16: Any = intrinsic(_store_typer(16))
+
+
+_raw_memcpy: Any = cgutils.raw_memcpy  # (untyped)
+
+
+def _copy_typer(typingctx: object, dst: Any, p: object, src: Any, a: object,
+                n: object) -> object:
+    """``dst[p:p + n] = src[a:a + n]`` as one memcpy (both contiguous uint8 buffers, never
+    the same one): a byte loop over a template part cost ~1.5 ns a byte, and a status
+    cycle copies ~1.6 kB of them."""
+    def codegen(context: Any, builder: ir.IRBuilder, signature: Any,
+                args: list[ir.Value]) -> ir.Value:
+        d = context.make_array(signature.args[0])(context, builder, args[0])
+        s = context.make_array(signature.args[2])(context, builder, args[2])
+        _raw_memcpy(builder, builder.gep(d.data, [args[1]]),
+                           builder.gep(s.data, [args[3]]), args[4], 1)
+        return context.get_dummy_value()
+
+    return types.void(dst, types.int64, src, types.int64, types.int64), codegen
+
+
+_copy_bytes: Any = intrinsic(_copy_typer)
+#: the single stores write native order: little-endian machines only (else byte by byte)
+_LITTLE = sys.byteorder == "little"
+
+
 @kernel("int64(uint8[::1], int64, uint64, int64)")
 def put_uint(stage: U8, p: int, value: int | np.unsignedinteger[Any], size: int) -> int:
     """``value``'s ``size`` low bytes, little-endian, at ``p``; the position after them."""
-    for j in range(size):
-        stage[p + j] = (value >> np.uint64(8 * j)) & np.uint64(0xFF)
+    if _LITTLE and size == 8:
+        _store_u64(stage, p, value)
+    elif _LITTLE and size == 4:
+        _store_u32(stage, p, value)
+    elif _LITTLE and size == 2:
+        _store_u16(stage, p, value)
+    else:
+        for j in range(size):
+            stage[p + j] = (value >> np.uint64(8 * j)) & np.uint64(0xFF)
     return p + size
 
 
@@ -93,10 +153,10 @@ def put_flags(stage: U8, p: int, a: B1) -> int:
 @kernel("int64(uint8[::1], int64, " + RO_U8 + ", " + RO_I8 + ", int64)")
 def put_head(stage: U8, p: int, heads: U8, offsets: I64, k: int) -> int:
     """Template part ``k``."""
-    for j in range(offsets[k], offsets[k + 1]):
-        stage[p] = heads[j]
-        p += 1
-    return p
+    a = offsets[k]
+    n = int(offsets[k + 1] - a)
+    _copy_bytes(stage, p, heads, a, n)
+    return p + n
 
 
 @kernel("int64(" + RO_I8 + ", int64)")
@@ -156,9 +216,9 @@ def end_string(buf: U8, start: int, end: int, last: bool) -> int:
 
 @kernel("int64(uint8[::1], int64, " + BYTES + ")")
 def put_bytes(buf: U8, pos: int, text: bytes) -> int:
-    for j in range(len(text)):
-        buf[pos + j] = text[j]
-    return pos + len(text)
+    n = len(text)
+    _copy_bytes(buf, pos, text, 0, n)
+    return pos + n
 
 
 @kernel("int64(uint8[::1], int64, " + RO_U8 + ", " + RO_I8 + ", int64, int64, " + BYTES + ", "

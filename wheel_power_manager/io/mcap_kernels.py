@@ -87,6 +87,14 @@ S_EFF = S_EST + 7
 S_MOB = S_EFF + 12
 S_ALLOC = S_MOB + 5
 S_TRIP = S_ALLOC + 9
+#: the constants of a recorder's staged puts in one int64 array (a kernel argument each
+#: cost ~0.1 µs of dispatch): the wheels, the trip's values, the nine topics' channel ids
+#: (the commands first), then the template parts' offsets (N_PARTS + 1, ``heads`` order)
+P_N = 0
+P_TRIP = 1
+P_CIDS = 2
+P_OFFSETS = P_CIDS + 9
+N_PLAN = P_OFFSETS + N_PARTS + 1
 #: the velocity's covariance: 36 values, all zero but [0] (the speed variance) and [35]
 _VEL_ZEROS = 34
 #: rosbags' McapWriter closes a chunk once it is larger than this (storage_mcap.McapWriter)
@@ -224,12 +232,15 @@ def put_commands(stage: U8, st: I64, index: I64, heads: U8, offsets: I64, cids: 
     return 0
 
 
-@kernel("int64(uint8[::1], int64[::1], int64[:, ::1], " + RO_U8 + ", " + RO_I8 + ", " + RO_I8
-        + ", int64, float64, " + RO_F8 + ", int64)")
-def stage_commands(stage: U8, state: I64, index: I64, heads: U8, offsets: I64, cids: I64,
-                   t_ns: int, t_s: float, torque: F64, n: int) -> int:
-    """:func:`put_commands` at the stage's end: 0 or SPLIT, or a BAD_* code with nothing
-    staged."""
+@kernel("int64(uint8[::1], int64[::1], int64[:, ::1], " + RO_U8 + ", " + RO_I8
+        + ", int64, float64, " + RO_F8 + ")")
+def stage_commands(stage: U8, state: I64, index: I64, heads: U8, plan: I64, t_ns: int,
+                   t_s: float, torque: F64) -> int:
+    """:func:`put_commands` at the stage's end (``plan``: P_*): 0 or SPLIT, or a BAD_* code
+    with nothing staged."""
+    n = plan[P_N]
+    offsets = plan[P_OFFSETS:]
+    cids = plan[P_CIDS:P_OFFSETS]
     if not publishable(torque, n):
         return BAD_TORQUE
     if state[ST_REBASE]:
@@ -257,22 +268,25 @@ def put_doubles(stage: U8, st: I64, index: I64, cid: int, t_ns: int, heads: U8,
     return p
 
 
-@kernel("int64(uint8[::1], int64[::1], int64[:, ::1], " + RO_U8 + ", " + RO_I8 + ", " + RO_I8
-        + ", int64, " + RO_F8 + ", int64, " + RO_F8 + ", " + ", ".join([RO_F8] * 8)
+@kernel("int64(uint8[::1], int64[::1], int64[:, ::1], " + RO_U8 + ", " + RO_I8
+        + ", int64, " + RO_F8 + ", " + RO_F8 + ", " + ", ".join([RO_F8] * 8)
         + ", " + RO_B1 + ", " + ", ".join([RO_F8] * 3) + ", " + RO_B1 + ", " + BYTES
-        + ", " + BYTES + ", " + BYTES + ", int64, int64)")
-def stage_status(stage: U8, state: I64, index: I64, heads: U8, offsets: I64, cids: I64,
-                 t_ns: int, sc: F64, n_trip: int, torque: F64, slip: F64, slip_var: F64,
-                 load: F64, load_var: F64, radius: F64, utilisation: F64, peak: F64,
-                 peak_var: F64, valid: B1, a_torque: F64, a_force: F64, a_slip: F64,
-                 a_saturated: B1, prefix: bytes, status: bytes, saturated: bytes,
-                 iterations: int, n: int) -> int:
-    """A status cycle's nine messages on ``cids`` at the stage's end: the commands, the
-    estimate (scalars ``sc[S_EST:]``, then the wheel table by rows), the velocity, the
-    allocation status (``prefix``: its CDR up to the KeyValue sequence; ``status``,
+        + ", " + BYTES + ", " + BYTES + ", int64)")
+def stage_status(stage: U8, state: I64, index: I64, heads: U8, plan: I64, t_ns: int,
+                 sc: F64, torque: F64, slip: F64, slip_var: F64, load: F64, load_var: F64,
+                 radius: F64, utilisation: F64, peak: F64, peak_var: F64, valid: B1,
+                 a_torque: F64, a_force: F64, a_slip: F64, a_saturated: B1, prefix: bytes,
+                 status: bytes, saturated: bytes, iterations: int) -> int:
+    """A status cycle's nine messages on the plan's (P_*) channels at the stage's end: the
+    commands, the estimate (scalars ``sc[S_EST:]``, then the wheel table by rows), the
+    velocity, the allocation status (``prefix``: its CDR up to the KeyValue sequence; ``status``,
     ``saturated``: the texts of those values; the numbers at ``sc[S_ALLOC:]``), the
     allocation's wheel table, the efficiency, the mobility and the trip (``sc``'s values at
     S_EFF, S_MOB, S_TRIP).  0 or SPLIT, or a BAD_* code with nothing staged."""
+    n = plan[P_N]
+    n_trip = plan[P_TRIP]
+    offsets = plan[P_OFFSETS:]
+    cids = plan[P_CIDS:P_OFFSETS]
     if not publishable(torque, n):
         return BAD_TORQUE
     est_n = (slip.shape[0] + slip_var.shape[0] + load.shape[0] + load_var.shape[0]

@@ -264,3 +264,23 @@ def format_cycle_row(buf: U8, pos: int, vals: F64, status: U8, torque: F64,
     buf[pos] = 13
     buf[pos + 1] = 10
     return pos + 2
+
+
+@kernel(f"UniTuple(int64, 2)(uint8[:], int64, float64[:, ::1], int64, {_IN_U8}, int64, int64)")
+def format_cycle_rows(buf: U8, pos: int, rows: F64, count: int, status: U8, n_vals: int,
+                      n: int) -> tuple[int, int]:
+    """:func:`format_cycle_row` of ``rows[:count]`` one after another at buf[pos:], each
+    row its ``n_vals`` values (V_* then the engine powers), then the ``n`` torques and the
+    ``n`` slips: (the new position, the rows written), fewer than ``count`` when a row is
+    declined (that one is not written).  The caller keeps MAX_FIELD bytes per number free.
+
+    Why: one call for a batch of cycles' rows (a call each cost ~1 µs of dispatch, and the
+    formatting code is cold again by the next cycle)."""
+    for j in range(count):
+        r = rows[j]
+        p = format_cycle_row(buf, pos, r[:n_vals], status, r[n_vals:n_vals + n],
+                             r[n_vals + n:n_vals + 2 * n])
+        if p < 0:
+            return pos, j
+        pos = p
+    return pos, count
