@@ -350,11 +350,18 @@ class _OldTrip:
         self.latest = s
 
 
-def test_trip_monitor_integrates_as_before() -> None:
+@pytest.mark.parametrize("kind", ["fuel", "electric"])
+def test_trip_monitor_integrates_as_before(kind: str) -> None:
+    """The trip against the integration as written with one attribute per field, bit for
+    bit: the sums, the minima, the latest sample and the values (consumption per km by
+    core.efficiency, the running gear's efficiency)."""
+    from wheel_power_manager.core.efficiency import consumption_per_km
     from wheel_power_manager.ros.trip import PowerSample, TripMonitor
 
+    energy = dataclasses.replace(VEHICLE.energy, kind=kind)
     rng = np.random.default_rng(16)
-    trip, old = TripMonitor(VEHICLE.energy), _OldTrip(0.5)
+    trip, old = TripMonitor(energy), _OldTrip(0.5)
+    assert trip.latest is None and math.isnan(trip.values()[7])
     t = 100.0
     for i in range(3000):
         # forward steps, repeats, steps back, gaps longer than max_gap_s
@@ -374,6 +381,23 @@ def test_trip_monitor_integrates_as_before() -> None:
     assert (trip.min_p_x, trip.min_p_mu) == (old.min_p_x, old.min_p_mu)
     assert old.latest is not None and trip.latest == PowerSample(*old.latest)
     assert trip.duration_s > 1.0
+    dur, dist = old.sums[0], old.sums[1]
+    per_km = consumption_per_km(old.sums[2] / dur, dist / dur, energy)
+    eff = old.sums[4] / old.sums[3] if old.sums[3] > 1.0 else math.nan
+    assert values[7] == per_km or (math.isnan(values[7]) and math.isnan(per_km))
+    assert values[8] == eff or (math.isnan(values[8]) and math.isnan(eff))
+    assert values[9:] == (old.min_p_x, old.min_p_mu)
+    assert all(type(v) is float for v in values)
+    # a positive mean engine power and a distance: a finite consumption to compare
+    trip.reset()
+    old = _OldTrip(0.5)
+    for i in range(200):
+        s = [0.01 * i, 5.0 + 0.01 * i, 2e4 - 3.0 * i, 1.5e4, 1.2e4, 1e3, 5e2, 0.5, 0.6]
+        trip.add(*s)
+        old.add(*s)
+    per_km = consumption_per_km(old.sums[2] / old.sums[0], old.sums[1] / old.sums[0], energy)
+    assert trip.values()[7] == per_km > 0.0
+    assert trip.values()[8] == old.sums[4] / old.sums[3]
 
 
 def test_mobility_events_open_track_and_close() -> None:
