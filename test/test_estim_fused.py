@@ -329,3 +329,35 @@ def test_objects_built_in_storage_equal_the_standalone_ones() -> None:
         assert np.isnan(big[:2]).all() and np.isnan(big[-2:]).all()
         with pytest.raises(ValueError, match="storage of shape"):
             make(big)
+
+
+def test_the_fast_step_leaves_filterpy_as_publish_does() -> None:
+    """The usual step publishes the update's y, S, SI, K, z itself (SpeedFilter.publish
+    written out, keyed by the kernel's float row count): after every cycle filterpy's
+    attributes are the very arrays publish(m) sets, and a likelihood filterpy cached in
+    between (its properties store them) is cleared as publish clears it, also where the
+    row count is the last cycle's."""
+    veh = load_vehicle("man_10t_8x8")
+    est = _estimator(veh, True)
+    counts: Counter[str] = Counter()
+    last_m = -1
+    for k, (frame, applied) in enumerate(harsh_drive(veh, 5, 900)):
+        kf = est._speed.kf
+        cached = k % 4  # (one at a time, as filterpy's properties leave them)
+        if cached:
+            setattr(kf, ("_log_likelihood", "_likelihood", "_mahalanobis")[cached - 1], 0.5)
+        e = est.step(frame, applied)
+        made = est._ring.made
+        if made is None or made[0] is not e:  # (not the usual step: its own ways)
+            last_m = -1
+            continue
+        m = len(kf.z)
+        pub = est._speed._pub[m]
+        assert all(kf.__dict__[key] is value for key, value in pub.items()), k
+        counts["usual"] += 1
+        counts["same rows"] += m == last_m
+        counts[f"cached {cached}, same rows"] += m == last_m
+        last_m = m
+    assert counts["usual"] > 500, counts
+    assert counts["same rows"] > 100, counts
+    assert all(counts[f"cached {c}, same rows"] > 10 for c in range(4)), counts

@@ -12,10 +12,13 @@ import copy
 import dataclasses
 import math
 import pickle
+import weakref
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from test_estim_fused import harsh_drive
 from test_pipeline_tail import (
     TERRAIN,
     N,
@@ -33,6 +36,7 @@ from wheel_power_manager.compare_step import ComparisonStep, LazyCycle, comparis
 from wheel_power_manager.config import load_surfaces, terrain_from_dict
 from wheel_power_manager.core.types import Demand, Estimate
 from wheel_power_manager.errors import InputError
+from wheel_power_manager.estimation import WheelStateEstimator
 from wheel_power_manager.pipeline import CycleOutput, Pipeline, PipelineSettings
 from wheel_power_manager.pipeline_types import CycleOutputs
 from wheel_power_manager.replay.cyclelog import CycleLog
@@ -155,6 +159,76 @@ def _comparison(p: Pipeline) -> ComparisonStep:
     step = comparison_step_for(p)
     assert step is not None
     return step
+
+
+def test_compare_reuses_its_speed_views_only_when_nothing_holds_them() -> None:
+    """The wheel speeds the cycle takes (the pipeline's _wheel_speed) are a view of the
+    output array made once per ring slot: a view somebody still holds keeps its values,
+    the slot gets a new array then, and free slots are used again."""
+    rng = np.random.default_rng(7)
+    cfg = PipelineSettings(strategy="equal_torque", closed_loop=False)
+    lazy_p, ref = Pipeline(V, TERRAIN, cfg), Pipeline(V, TERRAIN, cfg)
+    step = _comparison(lazy_p)
+    views = [weakref.ref(v) for v in step._views]  # (a reference would hold them)
+    held: list[tuple[np.ndarray, bytes]] = []
+    t = 0.0
+    for k in range(30):
+        t += 0.01
+        est = dataclasses.replace(random_estimate(lazy_p._prior, rng),
+                                  speed_mps=float(rng.uniform(0.0, 20.0)))
+        speeds = rng.uniform(0.0, 40.0, N)
+        got = step.compare(lazy_p, t, t, est, speeds, None, 1.0)
+        assert got is not None
+        ref.supply_estimate(t, est, speeds)
+        ref.step(t, None, None)
+        assert lazy_p._wheel_speed is not None and ref._wheel_speed is not None
+        assert lazy_p._wheel_speed.tobytes() == ref._wheel_speed.tobytes(), k
+        if k in (10, 11):
+            held.append((lazy_p._wheel_speed, lazy_p._wheel_speed.tobytes()))
+        del got
+    assert all(v.tobytes() == b for v, b in held)  # never written again
+    assert all(v.base is c for v, c in zip(step._views, step._ring, strict=True))
+    assert sum(r() is v for r, v in zip(views, step._views, strict=True)) >= 1  # reused
+    assert not any(v is h for v in step._views for h, _ in held)  # replaced while held
+
+
+def test_compare_on_an_estimators_rows_equals_the_general_call(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """An estimate its estimator made on the rows of its output array goes in as that
+    array (compare_cycle_rows); a twin of it (the same arrays, another record) takes
+    compare_cycle: the same answers, cycle arrays, records and pipeline states."""
+    calls: list[int] = []
+    rows_kernel = compare_step_module.compare_cycle_rows
+
+    def counted(*args: Any) -> Any:
+        calls.append(1)
+        return rows_kernel(*args)
+
+    monkeypatch.setattr(compare_step_module, "compare_cycle_rows", counted)
+    rng = np.random.default_rng(3)
+    cfg = PipelineSettings(strategy="equal_torque", closed_loop=False)
+    packed_p, general_p = Pipeline(V, TERRAIN, cfg), Pipeline(V, TERRAIN, cfg)
+    packed, general = _comparison(packed_p), _comparison(general_p)
+    estimator = WheelStateEstimator(V, TERRAIN)
+    lazy = 0
+    for k, (frame, applied) in enumerate(harsh_drive(V, 4, 400)):
+        e = estimator.step(frame, applied)
+        twin = dataclasses.replace(e)
+        t = frame.t_s
+        demand = random_demand(rng, t)
+        before = len(calls)
+        a = packed.compare(packed_p, t, t, e, frame.wheel_speed_radps, demand, 1.0)
+        used = len(calls) - before
+        b = general.compare(general_p, t, t, twin, frame.wheel_speed_radps, demand, 1.0)
+        assert len(calls) == before + used and used == (estimator._ring.made is not None)
+        assert (a is None) == (b is None), k
+        if a is not None and b is not None:
+            lazy += 1
+            assert np.array(a.answer).tobytes() == np.array(b.answer).tobytes(), k
+            assert a.cycle.tobytes() == b.cycle.tobytes(), k
+            _same_output(a.output(), b.output(), str(k))
+        assert _state(packed_p) == _state(general_p), k
+    assert len(calls) > 100 and lazy > 200, (len(calls), lazy)
 
 
 def test_compare_declines_where_the_calls_would_not_both_be_fast() -> None:

@@ -12,7 +12,9 @@ from them by BaselineStep._build, the code that makes the usual path's, so they 
 same record for record.  Where the two calls would not both take the fast paths (anything
 the kernels refuse or decline), :meth:`ComparisonStep.compare` answers None with nothing
 changed and the caller makes them.  test_replay_compare compares it with them and with the
-Python path.
+Python path.  An estimate its estimator made on the rows of one array (the estimator's
+OutputRing.made, estimation.record.NEWEST) goes in as that array
+(pipeline_kernels.compare_cycle_rows: three array arguments fewer).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from .core.types import AllocationStatus, Demand, Estimate
 from .core.vehicle import FloatArray
 from .cycle_tail import demand_terms
 from .diagnostics import DeferredDiagnostic, Diagnostic
+from .estimation.record import NEWEST as _NEWEST
 from .pipeline_kernels import (
     ACCEPT_FRESH,
     BSTEP_OK,
@@ -54,6 +57,7 @@ from .pipeline_kernels import (
     WS_FIXED,
     WS_SPEEDS,
     compare_cycle,
+    compare_cycle_rows,
 )
 from .pipeline_types import CycleOutput
 from .safety import GateSettings
@@ -67,9 +71,11 @@ _NO_SPEEDS = np.zeros(0)
 _BASELINE = AllocationStatus.BASELINE
 _SATURATED = AllocationStatus.SATURATED
 _new_tuple = tuple.__new__
-#: sys.getrefcount of a ring array nothing else refers to (the ring's list, the local name,
-#: the call's argument); np.empty costs ~1 µs in a replay's cycle, the check a tenth of it
-_RING_FREE = 3
+#: sys.getrefcount of a ring array nothing else refers to (the ring's list, its speeds
+#: view's base, the local name, the call's argument), and of that view (its list, the local
+#: name, the argument); np.empty costs ~1 µs in a replay's cycle, the check a tenth of it
+_RING_FREE = 4
+_VIEW_FREE = 3
 _NAN = math.nan
 _UNSET = object()
 #: compare_cycle's answer where its dispatch refused the types
@@ -109,7 +115,10 @@ class ComparisonStep:
         #: the size of compare_cycle's output array, and a few of them for reuse
         self._cyc_size = N_CYCLE_ROWS * n + N_CYCLE_VALUES
         self._ring = [np.empty(self._cyc_size) for _ in range(3)]
+        #: their first n values (the wheel speeds the cycle takes), the view made once
+        self._views = [c[:n] for c in self._ring]
         self._ring_next = 0
+        self._succ = (1, 2, 0)  # (the next slot of the ring)
 
     def compare(self, p: Pipeline, t_s: float, rx_t_s: float, estimate: Estimate,
                 wheel_speed_radps: FloatArray | None, demand: Demand | None, slot: float
@@ -168,19 +177,32 @@ class ComparisonStep:
         # an output array nothing else refers to (_take_cycle written out)
         k = self._ring_next
         ring = self._ring
-        self._ring_next = k + 1 if k + 1 < len(ring) else 0
+        self._ring_next = self._succ[k]
         cyc = ring[k]
-        if getrefcount(cyc) != _RING_FREE:
+        speeds = self._views[k]
+        if (getrefcount(cyc) != _RING_FREE or getrefcount(speeds) != _VIEW_FREE
+                or speeds.base is not cyc):  # (a copy of this would hold unlinked ones)
             cyc = ring[k] = np.empty(self._cyc_size)
+            speeds = self._views[k] = cyc[:self._n]
+        made = _NEWEST[0]
         try:
-            r = compare_cycle(
-                self._ws, self._work, g._last, g._limits, e.slip, e.normal_load_n,
-                e.rolling_radius_m, e.friction_peak, e.wheel_valid,
-                wheel_speed_radps is not None,
-                _NO_SPEEDS if wheel_speed_radps is None else wheel_speed_radps,
-                prev is not None, cyc, slot, e.speed_mps, accel, e.grade_rad, yaw_acc,
-                has_force, force, force_yaw, has_yaw, t_s, rx_t_s, p._wheel_rx_t_s,
-                demand_fresh, g._estop, _NAN if last_t is None else last_t)
+            if made is not None and made[0] is e:  # (an estimator's rows: one argument)
+                r = compare_cycle_rows(
+                    self._ws, self._work, g._last, g._limits, made[1], e.wheel_valid,
+                    wheel_speed_radps is not None,
+                    _NO_SPEEDS if wheel_speed_radps is None else wheel_speed_radps,
+                    prev is not None, cyc, slot, e.speed_mps, accel, e.grade_rad, yaw_acc,
+                    has_force, force, force_yaw, has_yaw, t_s, rx_t_s, p._wheel_rx_t_s,
+                    demand_fresh, g._estop, _NAN if last_t is None else last_t)
+            else:
+                r = compare_cycle(
+                    self._ws, self._work, g._last, g._limits, e.slip, e.normal_load_n,
+                    e.rolling_radius_m, e.friction_peak, e.wheel_valid,
+                    wheel_speed_radps is not None,
+                    _NO_SPEEDS if wheel_speed_radps is None else wheel_speed_radps,
+                    prev is not None, cyc, slot, e.speed_mps, accel, e.grade_rad, yaw_acc,
+                    has_force, force, force_yaw, has_yaw, t_s, rx_t_s, p._wheel_rx_t_s,
+                    demand_fresh, g._estop, _NAN if last_t is None else last_t)
         except TypeError:  # the dispatch refused the types: nothing ran
             r = _DECLINED
         if r[R_CODE] != BSTEP_OK:
@@ -194,7 +216,7 @@ class ComparisonStep:
         p._new_estimate = False
         if r[R_ACCEPT] == ACCEPT_FRESH:  # (the kernel's WS_SPEEDS row holds them too)
             p._wheel_rx_t_s = rx_t_s
-            p._wheel_speed = self._prev = cyc[:self._n]
+            p._wheel_speed = self._prev = speeds
         # (max(last_t, t_s): t_s only when larger; both finite)
         g._last_t_s = t_s if last_t is None or t_s > last_t else last_t
         if r[R_WHEEL_FRESH] != 0.0 and demand_fresh and not g._estop and r[R_BAD] == 0.0:

@@ -12,7 +12,8 @@ the numbers are bit for bit theirs):
   the baseline's allocation and :func:`tail_kernel` (baseline_step.py);
 - :func:`compare_cycle`: :func:`accept_kernel` then :func:`baseline_step`, a baseline
   pipeline's whole cycle on an estimate made elsewhere (the replay's comparison strategies,
-  compare_step.ComparisonStep.compare).
+  compare_step.ComparisonStep.compare); :func:`compare_cycle_rows` the same on an estimate
+  whose arrays are the rows of its estimator's output array (one argument for four).
 
 Why: a kernel call costs ~0.4 µs plus ~0.1 µs per array argument before it runs, and on
 8 wheels the work inside is less than that.  Where a fused call declines (TypeError from the
@@ -30,6 +31,7 @@ from .allocation.cycle_kernels import STAGE_OK
 from .core.dynamics import traction_kernel
 from .core.jit import kernel
 from .errors import InputError
+from .estimation.fused import O_LOAD, O_MU, O_RADIUS, O_SLIP
 from .monitor import monitor_kernel
 from .safety import gate_kernel
 
@@ -317,3 +319,25 @@ def compare_cycle(ws: F64, work: F64, last_nm: F64, gate_limits: F64, slip_estim
     short_of_demand = abs(short) > fixed[FIX_RESIDUAL] + 1e-4 * abs(required)
     return (slot, speed_mps, v[24], v[18], v[21], v[19], v[22], v[20], short, BSTEP_OK,
             float(code), v[17], 1.0 if short_of_demand else 0.0, 1.0 if wheel_fresh else 0.0)
+
+
+@kernel(f"UniTuple(float64, 14)(float64[:, :], float64[:, :], {_F}, {_IN2}, float64[:, :], "
+        f"{_BOOL_IN}, boolean, {_IN}, boolean, {_F}, float64, float64, float64, float64, "
+        "float64, boolean, float64, float64, boolean, float64, float64, float64, boolean, "
+        "boolean, float64)")
+def compare_cycle_rows(ws: F64, work: F64, last_nm: F64, gate_limits: F64, rows: F64,
+                       wheel_valid: npt.NDArray[np.bool_], has_speeds: bool,
+                       speed_radps: F64, has_prev: bool, cyc: F64, slot: float,
+                       speed_mps: float, accel_x_mps2: float, grade_rad: float,
+                       yaw_accel_radps2: float, has_force: bool, force_n: float,
+                       force_yaw_nm: float, has_yaw: bool, t_s: float, rx_t_s: float,
+                       wheel_rx_t_s: float, demand_fresh: bool, estop: bool, last_t_s: float
+                       ) -> tuple[float, ...]:
+    """:func:`compare_cycle` with the estimate's slip, loads, radii and friction as the rows
+    of ``rows``, the estimator's output array (layout estimation.fused.O_*): three array
+    arguments fewer (~0.15 µs of dispatch each).  The same call on the same arrays."""
+    return compare_cycle(ws, work, last_nm, gate_limits, rows[O_SLIP], rows[O_LOAD],
+                         rows[O_RADIUS], rows[O_MU], wheel_valid, has_speeds, speed_radps,
+                         has_prev, cyc, slot, speed_mps, accel_x_mps2, grade_rad,
+                         yaw_accel_radps2, has_force, force_n, force_yaw_nm, has_yaw, t_s,
+                         rx_t_s, wheel_rx_t_s, demand_fresh, estop, last_t_s)

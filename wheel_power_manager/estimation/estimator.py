@@ -13,9 +13,10 @@ Cost: an ordinary cycle is one compiled call (:func:`.fused.fused_cycle`: the st
 :meth:`WheelStateEstimator._step_python` with the same operations in the same order, so
 bit-identical) plus a little Python around it (the glue between a dozen kernel calls had
 cost ~55 µs of ~80 µs on 8 wheels).  The rare cycles (first frame, all wheels or the ground
-speed outside their gates, lift-off, non-finite filter) are finished by the Python path,
-and the warnings are worded only when the kernel's code says there are any.  The
-Estimate's arrays are the rows of one reused array (record.OutputRing; its ``made``).
+speed outside their gates, lift-off, non-finite filter) are finished by the Python path
+(:mod:`.python_path`), and the warnings are worded only when the kernel's code says there
+are any.  The Estimate's arrays are the rows of one reused array (record.OutputRing; its
+``made``, and record.NEWEST).
 
 The frame's arrays go into the kernel as they are (conversions and shape checks had cost
 ~5 µs a cycle): its signature admits only float64 vectors (anything else is a TypeError at
@@ -41,11 +42,13 @@ from . import fused as fu
 from .fallback import finite_or_safe, prior_estimate
 from .friction import FrictionEstimator
 from .fused import N_OUT, fused_cycle
-from .gating import WheelGate, per_wheel, scalar_inputs, torque_inputs
+from .gating import WheelGate, per_wheel, torque_inputs
 from .inputs import F64, ND, flat_vector, input_warnings, plain
 from .inputs import given as _given
 from .loads import LoadEstimator
-from .record import ROWS_ARE_FIELDS, OutputRing
+from .python_path import NO_VALID, NONFINITE, fuse, step_python
+from .record import NEWEST as _NEWEST
+from .record import ROWS_ARE_FIELDS, OutputRing, _refs
 from .record import estimate as _estimate
 from .record import estimate_rows as _estimate_rows
 from .recovery import Recovery
@@ -53,10 +56,8 @@ from .settings import EstimatorSettings
 from .speed import IDX_ACCEL, IDX_GRADE, IDX_SPEED, SpeedFilter
 from .wheels import ContactGeometry, RadiusCalibration, WheelRateBank
 
-_H_SPEED = (1.0, 0.0, 0.0, 0.0, 0.0)
-_H_FORCE = (0.0, 1.0, 1.0, 0.0, 0.0)
-_NO_VALID = "no valid wheel speed: speed from IMU and ground speed only"
-_NONFINITE = "speed filter became non-finite: estimator reset"
+_new = object.__new__
+_set = object.__setattr__
 
 
 class WheelStateEstimator:
@@ -122,7 +123,13 @@ class WheelStateEstimator:
         """Forget everything: the next frame initialises the filters again."""
         s = self._s
         big = self._big
-        self._speed = SpeedFilter(s, self._terrain.grade_rad)
+        self._speed = speed = SpeedFilter(s, self._terrain.grade_rad)
+        # SpeedFilter.publish for the fast step: what each row count sets on filterpy, keyed
+        # by the count as the fused cycle returns it (a float)
+        self._pub = {float(m): d for m, d in enumerate(speed._pub)}
+        #: the arrays SpeedFilter.bound checks filterpy's x, P, x_prior, ... against
+        (x, x_prior, x_post), (p, p_prior, p_post) = speed._xs, speed._ps
+        self._binding = (x, p, x_prior, p_prior, x_post, p_post)
         self._bank = WheelRateBank(self._n, s.wheel_speed_noise_radps, s.wheel_jerk_psd,
                                    storage=big[fu.B_BANK:fu.B_RAD])
         self._radius = RadiusCalibration(self._v, s, storage=big[fu.B_RAD:fu.B_FRIC])
@@ -148,8 +155,12 @@ class WheelStateEstimator:
         t_last = self._t_last  # the fast step: module docstring
         t = frame.t_s
         g = frame.ground_speed_mps
+        kf = self._speed._kf  # (SpeedFilter.bound written out, on its arrays)
+        x, p, x_prior, p_prior, x_post, p_post = self._binding
         if (t_last is None or type(t) is not float or (g is not None and type(g) is not float)
-                or not self._fused or not self._speed.bound()):
+                or not self._fused or kf.x is not x or kf.P is not p
+                or kf.x_prior is not x_prior or kf.P_prior is not p_prior
+                or kf.x_post is not x_post or kf.P_post is not p_post):
             return self._step_checked(frame, applied_torque_nm)
         omega, torque = frame.wheel_speed_radps, frame.wheel_torque_nm
         acc, gyr, defl = frame.accel_mps2, frame.gyro_radps, frame.suspension_deflection_m
@@ -157,23 +168,77 @@ class WheelStateEstimator:
         # forms (lists, other dtypes) go to the checked step without trying.
         if not (((type(omega) is ND and omega.dtype is F64) or plain(omega))
                 and ((type(torque) is ND and torque.dtype is F64) or plain(torque))
-                and plain(acc) and plain(gyr)  # (None written out: a call costs more)
+                and (acc is None or (type(acc) is ND and acc.dtype is F64 and acc.ndim == 1)
+                     or plain(acc))
+                and (gyr is None or (type(gyr) is ND and gyr.dtype is F64 and gyr.ndim == 1)
+                     or plain(gyr))
                 and (applied_torque_nm is None or plain(applied_torque_nm))
                 and (defl is None or plain(defl))):
             return self._step_checked(frame, applied_torque_nm)
+        # -- _run written out for the usual case (its call with 12 arguments, take_set,
+        # publish and estimate_rows had cost ~1.5 µs a cycle in the replay)
+        ring = self._ring  # (OutputRing.take_set)
+        ring.made = None
+        k = ring._next
+        sets = ring._sets
+        ring._next = k + 1 if k + 1 < len(sets) else 0
+        s = sets[k]
+        if _refs(s) != ring._free:
+            s = sets[k] = ring._new()
+        out, rows, valid, template = s
         nan = self._nan
-        return self._run(frame, nan if omega is None else omega,
-                         nan if torque is None else torque,
-                         nan if applied_torque_nm is None else applied_torque_nm, acc, gyr,
-                         defl, t, t_last, math.nan if g is None else g, applied_torque_nm,
-                         False)
+        try:
+            res = fused_cycle(
+                self._vec, self._big, self._speed.buf, nan if omega is None else omega,
+                nan if torque is None else torque,
+                nan if applied_torque_nm is None else applied_torque_nm,
+                self._empty if acc is None else acc, self._empty if gyr is None else gyr,
+                self._loads._no_defl if defl is None else defl, out, valid, t, t_last,
+                self._yaw, math.nan if g is None else g, acc is not None, gyr is not None,
+                g is not None)
+        except TypeError:
+            return self._step_checked(frame, applied_torque_nm)
+        except np.linalg.LinAlgError:
+            self._singular(t)
+            raise
+        code, m, v, p00, a, p11, yaw, grade = res
+        if code:
+            if code == fu.STOP_INPUT:
+                return self._step_checked(frame, applied_torque_nm)
+            self._t_last = t
+            self._yaw = yaw
+            return self._rare(int(code), frame, nan if omega is None else omega, t,
+                              t - t_last, int(m), defl, res, out, valid)
+        self._t_last = t
+        self._yaw = yaw
+        kf.__dict__.update(self._pub[m])  # (SpeedFilter.publish(int(m)))
+        if template:  # (record.estimate_rows written out)
+            est: Estimate = _new(Estimate)
+            d = template.copy()
+            d["t_s"] = t
+            d["speed_mps"] = v
+            d["speed_var"] = p00
+            d["accel_mps2"] = a
+            d["accel_var"] = p11
+            d["yaw_rate_radps"] = yaw
+            d["grade_rad"] = grade
+            _set(est, "__dict__", d)
+            self._last = est
+            ring.made = _NEWEST[0] = (est, out)
+            return est
+        est = _estimate_rows(t, v, p00, a, p11, yaw, grade, rows, valid, template)
+        self._last = est
+        ring.made = (est, out) if ROWS_ARE_FIELDS else None
+        if ring.made is not None:
+            _NEWEST[0] = ring.made
+        return est
 
     def _run(self, frame: SensorFrame, omega: FloatArray, torque: FloatArray,
              applied: FloatArray, acc: FloatArray | None, gyr: FloatArray | None,
-             defl: FloatArray | None, t: float, t_last: float, ground: float,
-             applied_given: FloatArray | None, checked: bool) -> Estimate:
-        """The fused cycle; unless the inputs are ``checked``, a refused call (TypeError, no
-        work done) or STOP_INPUT (nothing written) sends the frame to the checked step."""
+             defl: FloatArray | None, t: float, t_last: float, ground: float) -> Estimate:
+        """The fused cycle on inputs the checked step has converted and checked (a refused
+        call raises, as it always did: e.g. a read-only wheel-speed array); :meth:`step`
+        has its own copy for the usual case."""
         out, rows, valid, template = self._ring.take_set()
         try:
             res = fused_cycle(
@@ -182,33 +247,30 @@ class WheelStateEstimator:
                 self._loads._no_defl if defl is None else defl, out, valid, t, t_last,
                 self._yaw, ground, acc is not None, gyr is not None,
                 frame.ground_speed_mps is not None)
-        except TypeError:
-            if checked:  # as it always was (e.g. a read-only wheel-speed array)
-                raise
-            return self._step_checked(frame, applied_given)
         except np.linalg.LinAlgError:
-            # Only the update's inverse raises (a non-finite covariance), after the
-            # per-wheel work: leave what the Python path has set by then.
-            self._t_last = t
-            self._yaw = float(self._sc[cy.S_YAW])
-            if self._sc[cy.S_GATE]:
-                self._gate.changes()
+            self._singular(t)
             raise
         code, m, v, p00, a, p11, yaw, grade = res
-        if code:
-            if code == fu.STOP_INPUT and not checked:
-                return self._step_checked(frame, applied_given)
-            self._t_last = t
-            self._yaw = yaw
-            return self._rare(int(code), frame, omega, t, t - t_last, int(m), defl, res,
-                              out, valid)
         self._t_last = t
         self._yaw = yaw
+        if code:
+            return self._rare(int(code), frame, omega, t, t - t_last, int(m), defl, res,
+                              out, valid)
         self._speed.publish(int(m))
         est = _estimate_rows(t, v, p00, a, p11, yaw, grade, rows, valid, template)
         self._last = est
         self._ring.made = (est, out) if ROWS_ARE_FIELDS else None
+        if self._ring.made is not None:
+            _NEWEST[0] = self._ring.made
         return est
+
+    def _singular(self, t: float) -> None:
+        # Only the update's inverse raises (a non-finite covariance), after the per-wheel
+        # work: leave what the Python path has set by then.
+        self._t_last = t
+        self._yaw = float(self._sc[cy.S_YAW])
+        if self._sc[cy.S_GATE]:
+            self._gate.changes()
 
     def _step_checked(self, frame: SensorFrame, applied_torque_nm: FloatArray | None
                       ) -> Estimate:
@@ -236,8 +298,7 @@ class WheelStateEstimator:
             defl = per_wheel(defl, n, "suspension_deflection_m", self._nan)
             if not defl.flags.writeable:  # the kernels' signatures want writeable arrays
                 return self._step_python(frame, omega, torque, applied, t)
-        return self._run(frame, omega, torque, applied, acc, gyr, defl, t, t_last, ground,
-                         applied_torque_nm, True)
+        return self._run(frame, omega, torque, applied, acc, gyr, defl, t, t_last, ground)
 
     # ------------------------------------------------------------------ the Python path
     def _rare(self, code: int, frame: SensorFrame, omega: FloatArray, t: float, dt: float,
@@ -256,9 +317,9 @@ class WheelStateEstimator:
             return self._fuse(t, _given(sc[cy.S_AX]), ay, _given(sc[cy.S_GROUND]), defl,
                               self._speed.speed_mps, warnings)
         if code & fu.WARN_NO_VALID:
-            warnings.append(_NO_VALID)
+            warnings.append(NO_VALID)
         if code & fu.STOP_NONFINITE:
-            warnings.append(_NONFINITE)
+            warnings.append(NONFINITE)
             self.reset()
             return self._held(warnings)
         self._speed.publish(m)
@@ -282,87 +343,14 @@ class WheelStateEstimator:
     def _step_python(self, frame: SensorFrame, omega: FloatArray, torque: FloatArray,
                      applied: FloatArray, t: float) -> Estimate:
         """The cycle stage by stage (the first frame, and the reference the fused cycle is
-        tested against)."""
-        n = self._n
-        warnings: list[str] = []
-        s = self._s
-        wk, sc = self._wk, self._sc
-        cy.screen_inputs(self._par, self._cst, wk, omega, torque, applied, sc)
-        if sc[cy.S_ABSURD]:
-            self._absurd_warnings(omega, warnings)
-        ax, ay, yaw_meas, ground = scalar_inputs(frame, s, warnings)
-        defl = None
-        if frame.suspension_deflection_m is not None:
-            defl = per_wheel(frame.suspension_deflection_m, n, "suspension_deflection_m",
-                             self._nan)
-
-        if self._t_last is None:
-            self._rec.initialise(t, omega, wk[cy.W_FRESH] != 0.0, ground, self._bank,
-                                 self._gate, self._radius.radius_m)
-            self._t_last = t
-            wk[cy.W_FACTOR] = 1.0
-            return self._finish(t, ay, defl, warnings, have_force=False)
-        dt = t - self._t_last
-        self._t_last = t
-        dropout = dt > s.max_dt_s
-        if dropout:
-            warnings.append(f"dropout: {dt:.3f} s since the last frame")
-        speed = self._speed
-        speed.predict(dt)
-        x, p = speed.x, speed.p
-        v_pred = float(x[IDX_SPEED])
-        v_var = float(p[IDX_SPEED, IDX_SPEED])
-        cy.wheel_cycle(self._par, self._cst, wk, sc, self._bank.m, self._radius.m,
-                       self._friction.m, self._gate.m, self._gate.cfg, self._geom.m,
-                       self._loads.m, t, dt, dropout,
-                       math.nan if yaw_meas is None else yaw_meas, self._yaw, v_pred, v_var,
-                       float(x[IDX_ACCEL]), float(p[IDX_ACCEL, IDX_ACCEL]),
-                       float(x[IDX_GRADE]))
-        self._yaw = float(sc[cy.S_YAW])
-        if sc[cy.S_GATE]:
-            warnings += self._gate.changes()
-        return self._fuse(t, ax, ay, ground, defl, v_pred, warnings)
+        tested against): :func:`.python_path.step_python`."""
+        return step_python(self, frame, omega, torque, applied, t)
 
     def _fuse(self, t: float, ax: float | None, ay: float | None, ground: float | None,
               defl: FloatArray | None, v_pred: float, warnings: list[str]) -> Estimate:
-        """The speed filter's rows and update, the radius calibration and the finish."""
-        n = self._n
-        s = self._s
-        wk, sc = self._wk, self._sc
-        speed = self._speed
-        if ax is not None:
-            lp = self._loads
-            speed.add_row((0.0, 1.0 + GRAVITY_MPS2 * lp.pitch_per_ax,
-                           1.0 + GRAVITY_MPS2 * lp.pitch_per_gs, 1.0, 0.0), ax,
-                          s.accel_noise_mps2 ** 2)
-        if sc[cy.S_KNOWN] == n:
-            m = self._v.mass_kg
-            drag = float(self._par[cy.P_DRAG]) * v_pred * abs(v_pred)
-            speed.add_row(_H_FORCE, (float(sc[cy.S_FSUM]) - float(sc[cy.S_RRSUM]) - drag) / m,
-                          s.force_balance_noise_mps2 ** 2 + float(sc[cy.S_FVSUM]) / (m * m))
-        fused = self._rec.wheel_row(sc, wk, warnings)
-        if fused is not None:
-            speed.add_row((1.0, 0.0, 0.0, 0.0, -v_pred), fused[0], fused[1])
-        if sc[cy.S_VALID] == 0.0:
-            warnings.append(_NO_VALID)
-        calibrate = False
-        if ground is not None and self._rec.gate_ground(ground, warnings):
-            speed.add_row(_H_SPEED, ground, s.ground_speed_noise_mps ** 2)
-            # Light load judged on a surface 2σ more slippery than believed: with the wrong
-            # μ, slip the model misses would be learned as a radius error.
-            calibrate = bool(abs(ground) >= s.radius_cal_min_speed_mps
-                             and sc[cy.S_USED] > 0
-                             and float(sc[cy.S_UTILMAX]) <= s.radius_cal_max_utilisation)
-        if not speed.update(learn_scale=calibrate):
-            # Cannot happen with finite inputs; if it does, start again rather than emit NaN.
-            warnings.append(_NONFINITE)
-            self.reset()
-            return self._held(warnings)
-        if calibrate and ground is not None:
-            # The ground speed has told the filter how far off the radii are: move them.
-            cy.calibrate(self._par, wk, self._radius.m, self._friction.m, self._loads.m,
-                         ground, speed.take_scale())
-        return self._finish(t, ay, defl, warnings, have_force=True)
+        """The speed filter's rows and update, the radius calibration and the finish
+        (:func:`.python_path.fuse`)."""
+        return fuse(self, t, ax, ay, ground, defl, v_pred, warnings)
 
     # ------------------------------------------------------------------ internals
     def _finish(self, t: float, ay: float | None, defl: FloatArray | None,

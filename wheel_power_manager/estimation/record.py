@@ -57,6 +57,12 @@ OutputSet = tuple[FloatArray, tuple[FloatArray, ...], BoolArray, dict[str, objec
 ROWS_ARE_FIELDS = _DIRECT
 
 
+#: the newest (Estimate, its set's array) an estimator made on a set's rows as they are
+#: (what it also leaves in its OutputRing.made), for a caller handed the estimate without
+#: its estimator (compare_step: the array for the estimate's per-wheel arrays)
+NEWEST: list[tuple[Estimate, FloatArray] | None] = [None]
+
+
 def _refs(s: OutputSet) -> int:
     """The reference counts of a set's arrays added up: each is at least what it is while
     only the ring holds the set, so the sum is that sum exactly when nothing else refers to
@@ -102,7 +108,7 @@ class OutputRing:
         valid = np.empty(n, dtype=np.bool_)
         # (a 17-entry dict literal costs ~0.8 µs more than a copy with 7 entries set)
         template: dict[str, object] = {}
-        if n_out == len(_ROW_FIELDS):
+        if _DIRECT and n_out == len(_ROW_FIELDS):  # (else estimate_rows builds it)
             template = dict.fromkeys(_FIELDS)
             template.update(zip(_ROW_FIELDS, rows, strict=True))
             template["wheel_valid"] = valid
