@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import platform
 import subprocess
 import sys
 import tempfile
@@ -196,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     hours = min(args.hours, 2.0 / 60.0) if args.quick else args.hours
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} "
           "(shared: figures are noisy)")
+    print(f"interpreter: {sys.executable} (CPython {platform.python_version()}; "
+          f"{sys.base_prefix})")
     with tempfile.TemporaryDirectory(prefix="wpm_bench_") as tmp:
         tmpd = Path(tmp)
         bag = make_bag(tmpd, "bench_segment", seg_s)
