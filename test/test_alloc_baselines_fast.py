@@ -200,7 +200,10 @@ def test_baselines_match_numpy_reference(kind: str, n: int) -> None:
     for k in range(120):
         p = _problem(n, k)
         got = alloc.allocate(p)
-        ref = _reference(kind, p)
+        # (the numpy reference evaluates the locked driveline's bisection up to full slip,
+        # where 1 / (1 - s) is inf: numpy warns, the kernel takes the same inf silently)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ref = _reference(kind, p)
         scale = 1.0 + float(np.sum(p.friction * p.normal_load_n)) * max(p.speed_mps, 1.0)
         _assert_same(got, ref, scale)
 
