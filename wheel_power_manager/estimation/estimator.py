@@ -50,14 +50,12 @@ from .python_path import NO_VALID, NONFINITE, fuse, step_python
 from .record import NEWEST as _NEWEST
 from .record import ROWS_ARE_FIELDS, OutputRing, _refs
 from .record import estimate as _estimate
+from .record import estimate_from as _estimate_from
 from .record import estimate_rows as _estimate_rows
 from .recovery import Recovery
 from .settings import EstimatorSettings
 from .speed import IDX_ACCEL, IDX_GRADE, IDX_SPEED, SpeedFilter
 from .wheels import ContactGeometry, RadiusCalibration, WheelRateBank
-
-_new = object.__new__
-_set = object.__setattr__
 
 
 class WheelStateEstimator:
@@ -212,17 +210,8 @@ class WheelStateEstimator:
         self._t_last = t
         self._yaw = yaw
         kf.__dict__.update(self._pub[m])  # (SpeedFilter.publish(int(m)))
-        if template:  # (record.estimate_rows written out)
-            est: Estimate = _new(Estimate)
-            d = template.copy()
-            d["t_s"] = t
-            d["speed_mps"] = v
-            d["speed_var"] = p00
-            d["accel_mps2"] = a
-            d["accel_var"] = p11
-            d["yaw_rate_radps"] = yaw
-            d["grade_rad"] = grade
-            _set(est, "__dict__", d)
+        if template:  # (record.estimate_rows' usual case)
+            est = _estimate_from(template, t, v, p00, a, p11, yaw, grade)
             self._last = est
             ring.made = _NEWEST[0] = (est, out)
             return est

@@ -132,6 +132,23 @@ class OutputRing:
         return s
 
 
+def estimate_from(template: dict[str, object], t: float, v: float, p00: float, a: float,
+                  p11: float, yaw: float, grade: float) -> Estimate:
+    """The Estimate of an ordinary cycle from its set's ``template``
+    (:meth:`OutputRing.take_set`: the set's fields, the scalars to fill in)."""
+    est: Estimate = _new(Estimate)
+    d = template.copy()
+    d["t_s"] = t
+    d["speed_mps"] = v
+    d["speed_var"] = p00
+    d["accel_mps2"] = a
+    d["accel_var"] = p11
+    d["yaw_rate_radps"] = yaw
+    d["grade_rad"] = grade
+    _set(est, "__dict__", d)
+    return est
+
+
 def estimate_rows(t: float, v: float, p00: float, a: float, p11: float, yaw: float,
                   grade: float, rows: tuple[FloatArray, ...], valid: BoolArray,
                   template: dict[str, object] | None = None) -> Estimate:
@@ -140,18 +157,9 @@ def estimate_rows(t: float, v: float, p00: float, a: float, p11: float, yaw: flo
     if not _DIRECT:
         return Estimate(t, v, p00, a, p11, yaw, grade, rows[0], rows[1], rows[2], rows[3],
                         rows[4], rows[5], rows[6], rows[7], valid, ())
-    est: Estimate = _new(Estimate)
     if template:  # (the same dict, in the same order)
-        d = template.copy()
-        d["t_s"] = t
-        d["speed_mps"] = v
-        d["speed_var"] = p00
-        d["accel_mps2"] = a
-        d["accel_var"] = p11
-        d["yaw_rate_radps"] = yaw
-        d["grade_rad"] = grade
-        _set(est, "__dict__", d)
-        return est
+        return estimate_from(template, t, v, p00, a, p11, yaw, grade)
+    est: Estimate = _new(Estimate)
     est.__dict__.update({
         "t_s": t, "speed_mps": v, "speed_var": p00, "accel_mps2": a, "accel_var": p11,
         "yaw_rate_radps": yaw, "grade_rad": grade, "slip": rows[0], "slip_var": rows[1],
