@@ -48,7 +48,7 @@ from .inputs import given as _given
 from .loads import LoadEstimator
 from .python_path import NO_VALID, NONFINITE, fuse, step_python
 from .record import NEWEST as _NEWEST
-from .record import ROWS_ARE_FIELDS, OutputRing, _refs
+from .record import ROWS_ARE_FIELDS, OutputRing
 from .record import estimate as _estimate
 from .record import estimate_from as _estimate_from
 from .record import estimate_rows as _estimate_rows
@@ -173,17 +173,10 @@ class WheelStateEstimator:
                 and (applied_torque_nm is None or plain(applied_torque_nm))
                 and (defl is None or plain(defl))):
             return self._step_checked(frame, applied_torque_nm)
-        # -- _run written out for the usual case (its call with 12 arguments, take_set,
-        # publish and estimate_rows had cost ~1.5 µs a cycle in the replay)
-        ring = self._ring  # (OutputRing.take_set)
-        ring.made = None
-        k = ring._next
-        sets = ring._sets
-        ring._next = k + 1 if k + 1 < len(sets) else 0
-        s = sets[k]
-        if _refs(s) != ring._free:
-            s = sets[k] = ring._new()
-        out, rows, valid, template = s
+        # -- _run written out for the usual case (its call with 12 arguments, publish and
+        # estimate_rows had cost ~1 µs a cycle in the replay)
+        ring = self._ring
+        out, rows, valid, template = ring.take_set()
         nan = self._nan
         try:
             res = fused_cycle(
